@@ -1,0 +1,198 @@
+"""The Bisk et al. (2016) blank blocks data: scenes -> examples -> padded tensors.
+
+Paper section "Dataset". Each scene file line holds a sequence of world states; each move
+(`start` -> `finish`) has 9 instructions. One example is one instruction with the world before the
+move, the source block (the block whose position changes most: in `final_13` a second block also
+drops by one level) and the target (the source's position after the move).
+
+Coordinates stay in metres here; the model works in block lengths (see `features.py`).
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import re
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from blockmover.download import DataError, data_file
+
+BLOCK_LENGTH = 0.1524  # metres; the data's `side_length`
+SPLIT_FILES = {
+    "train": "trainset_blank.json.gz",
+    "dev": "devset_blank.json.gz",
+    "test": "testset_blank.json.gz",
+}
+PAD, UNK = 0, 1
+
+
+@dataclass(frozen=True)
+class Example:
+    """One instruction. `world` is (n_blocks, 3) metres in the start state."""
+
+    scene: str
+    start: int
+    note: int
+    instruction: str
+    world: np.ndarray
+    source: int
+    target: np.ndarray
+
+    @property
+    def key(self) -> tuple[str, int, int]:
+        return (self.scene, self.start, self.note)
+
+
+def read_scenes(path: Path) -> list[dict]:
+    """One JSON object per line, one per scene."""
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as handle:
+            return [json.loads(line) for line in handle if line.strip()]
+    except (OSError, json.JSONDecodeError) as err:
+        raise DataError(f"{path}: cannot read it as gzipped JSON lines ({err})") from None
+
+
+def scene_examples(scene: dict) -> list[Example]:
+    """All examples of one scene, in file order."""
+    states = [np.asarray(s, dtype=np.float64) for s in scene["states"]]
+    examples = []
+    for move in scene["notes"]:
+        before, after = states[move["start"]], states[move["finish"]]
+        displacement = np.linalg.norm(after - before, axis=1)  # (n_blocks,)
+        source = int(np.argmax(displacement))
+        for note, text in enumerate(move["notes"]):
+            examples.append(
+                Example(
+                    scene=scene["filename"],
+                    start=int(move["start"]),
+                    note=note,
+                    instruction=text,
+                    world=before,
+                    source=source,
+                    target=after[source].copy(),
+                )
+            )
+    return examples
+
+
+def load_split(split: str, data_dir: str | Path | None = None) -> list[Example]:
+    """Examples of `train`, `dev` or `test` (2493 / 360 / 720 instructions)."""
+    if split not in SPLIT_FILES:
+        raise DataError(f"unknown split '{split}': use one of {', '.join(SPLIT_FILES)}")
+    path = data_file(SPLIT_FILES[split], data_dir)
+    return [ex for scene in read_scenes(path) for ex in scene_examples(scene)]
+
+
+_TOKEN = re.compile(r"[a-z]+|\d+|[^\sa-z\d]")
+
+
+def tokenize(text: str) -> list[str]:
+    """Lower-case words, digit runs and single punctuation marks."""
+    return _TOKEN.findall(text.lower())
+
+
+class Vocab:
+    """Word ids built on train only; id 0 pads, id 1 is the unknown word."""
+
+    def __init__(self, words: list[str]) -> None:
+        self.words = ["<pad>", "<unk>", *words]
+        self.index = {w: i for i, w in enumerate(self.words)}
+
+    @classmethod
+    def build(cls, instructions: list[str], min_count: int = 1) -> Vocab:
+        counts = Counter(tok for text in instructions for tok in tokenize(text))
+        return cls(sorted(w for w, c in counts.items() if c >= min_count))
+
+    def __len__(self) -> int:
+        return len(self.words)
+
+    def encode(self, text: str) -> list[int]:
+        return [self.index.get(tok, UNK) for tok in tokenize(text)] or [UNK]
+
+    def unknown(self, text: str) -> list[str]:
+        return [tok for tok in tokenize(text) if tok not in self.index]
+
+    def to_list(self) -> list[str]:
+        return self.words[2:]
+
+
+@dataclass
+class Batch:
+    """Padded tensors for a set of examples. Lengths in metres, as in the data.
+
+    words (B, L) long, PAD-padded; lengths (B,); world (B, N, 3); block_mask (B, N) bool;
+    source (B,) long; target (B, 3).
+    """
+
+    words: torch.Tensor
+    lengths: torch.Tensor
+    world: torch.Tensor
+    block_mask: torch.Tensor
+    source: torch.Tensor
+    target: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.words.shape[0]
+
+    @property
+    def word_mask(self) -> torch.Tensor:
+        return self.words != PAD  # (B, L)
+
+    def index(self, rows: torch.Tensor) -> Batch:
+        """A sub-batch, trimmed to its longest instruction."""
+        length = int(self.lengths[rows].max())
+        return Batch(
+            words=self.words[rows, :length],
+            lengths=self.lengths[rows],
+            world=self.world[rows],
+            block_mask=self.block_mask[rows],
+            source=self.source[rows],
+            target=self.target[rows],
+        )
+
+    def to(self, device: torch.device | str) -> Batch:
+        return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+
+
+def collate(
+    worlds: list[np.ndarray],
+    word_ids: list[list[int]],
+    sources: list[int] | None = None,
+    targets: list[np.ndarray] | None = None,
+) -> Batch:
+    """Pad instructions and worlds of any size into one Batch."""
+    size = len(worlds)
+    max_len = max(len(ids) for ids in word_ids)
+    max_blocks = max(len(w) for w in worlds)
+    words = torch.full((size, max_len), PAD, dtype=torch.long)
+    world = torch.zeros(size, max_blocks, 3)
+    block_mask = torch.zeros(size, max_blocks, dtype=torch.bool)
+    for row, (ids, w) in enumerate(zip(word_ids, worlds, strict=True)):
+        words[row, : len(ids)] = torch.tensor(ids)
+        world[row, : len(w)] = torch.as_tensor(w, dtype=torch.float32)
+        block_mask[row, : len(w)] = True
+    return Batch(
+        words=words,
+        lengths=torch.tensor([len(ids) for ids in word_ids]),
+        world=world,
+        block_mask=block_mask,
+        source=torch.tensor(sources if sources is not None else [0] * size),
+        target=torch.as_tensor(
+            np.stack(targets) if targets is not None else np.zeros((size, 3)), dtype=torch.float32
+        ),
+    )
+
+
+def make_batch(examples: list[Example], vocab: Vocab) -> Batch:
+    """The whole split as one padded Batch (done once; training indexes into it)."""
+    return collate(
+        [ex.world for ex in examples],
+        [vocab.encode(ex.instruction) for ex in examples],
+        [ex.source for ex in examples],
+        [ex.target for ex in examples],
+    )
