@@ -94,7 +94,6 @@ class TargetCriterion(nn.Module):
         self,
         output: ModelOutput,
         target: torch.Tensor,
-        sentence: torch.Tensor,
         stage: Stage,
         generator: torch.Generator,
     ) -> dict[str, torch.Tensor]:
@@ -106,7 +105,7 @@ class TargetCriterion(nn.Module):
             output, self.cfg.samples, stage.samples, self.cfg.offset_std, generator
         )
         distance = torch.linalg.vector_norm(target[:, None, :] - predicted, dim=-1)  # (B, K)
-        baseline = self.baseline(sentence.detach())  # (B, 1)
+        baseline = self.baseline(output.offset_sentence.detach())  # (B, 1)
         advantage = (distance - baseline).detach()  # (B, K)
         reinforce = (advantage * log_prob).mean()
         baseline_loss = ((baseline - distance.detach()) ** 2).mean()

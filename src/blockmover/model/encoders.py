@@ -8,11 +8,15 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 
 class InstructionEncoder(nn.Module):
-    """Word embedding + one-layer LSTM over a padded batch (packed, so padding is invisible)."""
+    """Word embedding + one-layer LSTM over a padded batch.
+
+    The LSTM runs left to right over the padded batch without packing: trailing padding cannot
+    change the states at real words, so zeroing H at padding and reading h_m at each
+    instruction's own last word is exact, and faster on a CPU than packed sequences.
+    """
 
     def __init__(self, vocab_size: int, embedding_dim: int, hidden_dim: int, dropout: float):
         super().__init__()
@@ -24,10 +28,10 @@ class InstructionEncoder(nn.Module):
     def forward(self, words: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, L) ids, (B,) lengths -> hidden states H (B, L, D) zero at padding, last h_m (B, D)."""
         embedded = self.dropout(self.embedding(words))  # (B, L, E)
-        packed = pack_padded_sequence(embedded, lengths.cpu(), batch_first=True, enforce_sorted=False)
-        out, (last, _) = self.lstm(packed)
-        hidden, _ = pad_packed_sequence(out, batch_first=True, total_length=words.shape[1])
-        return self.dropout(hidden), self.dropout(last[-1])  # (B, L, D), (B, D)
+        hidden, _ = self.lstm(embedded)  # (B, L, D)
+        hidden = hidden * (words != 0)[..., None]  # zero at padding
+        last = hidden[torch.arange(len(words)), lengths.to(words.device) - 1]  # (B, D): h_m
+        return self.dropout(hidden), self.dropout(last)  # (B, L, D), (B, D)
 
 
 class BlockEncoder(nn.Module):

@@ -32,6 +32,7 @@ class ModelOutput:
     reference_logits: torch.Tensor  # (B, N)
     offset_mean: torch.Tensor  # (B, 3): mu_o
     block_positions: torch.Tensor  # (B, N, 3): the blocks, the values R takes
+    offset_sentence: torch.Tensor  # (B, D_s): what the offset MLP read (the REINFORCE baseline's input)
     source_word_weights: torch.Tensor | None = None  # (B, N, L), dual attention only
     reference_word_weights: torch.Tensor | None = None
 
@@ -66,7 +67,8 @@ class SourceTargetModel(nn.Module):
         self.attention = build_attention(
             cfg.attention, cfg.hidden_dim, cfg.block_dim, cfg.cnn_kernel_sizes, cfg.cnn_filters
         )
-        self.offset = OffsetHead(self.attention.sentence_dim, cfg.offset_hidden)
+        self.sentence_dim = self.attention.sentence_dim
+        self.offset = OffsetHead(self.sentence_dim, cfg.offset_hidden)
         xavier_init(self)
 
     def forward(
@@ -81,17 +83,15 @@ class SourceTargetModel(nn.Module):
         hidden, last = self.encoder(words, lengths)  # (B, L, D), (B, D)
         feats = block_features(world, block_mask, self.features, self.board_half_extent)
         blocks = self.block_encoder(feats)  # (B, N, C)
-        inputs = (hidden, word_mask, last)
-        source = self.attention.scores("source", *inputs, blocks, block_mask)
-        reference = self.attention.scores("reference", *inputs, blocks, block_mask)
-        offset_mean = self.offset(self.attention.sentence("offset", *inputs))  # (B, 3)
+        attended = self.attention(hidden, word_mask, last, blocks)
         return ModelOutput(
-            source_logits=masked_logits(source.scores, block_mask),
-            reference_logits=masked_logits(reference.scores, block_mask),
-            offset_mean=offset_mean,
+            source_logits=masked_logits(attended.source_scores, block_mask),
+            reference_logits=masked_logits(attended.reference_scores, block_mask),
+            offset_mean=self.offset(attended.sentence),  # (B, 3)
             block_positions=world / BLOCK_LENGTH,  # (B, N, 3) block lengths
-            source_word_weights=source.word_weights,
-            reference_word_weights=reference.word_weights,
+            offset_sentence=attended.sentence,
+            source_word_weights=attended.source_word_weights,
+            reference_word_weights=attended.reference_word_weights,
         )
 
     def clipped_parameters(self) -> list[nn.Parameter]:
@@ -106,6 +106,7 @@ class NonJointModel(nn.Module):
         super().__init__()
         self.source_model = SourceTargetModel(cfg, vocab_size)
         self.target_model = SourceTargetModel(cfg, vocab_size)
+        self.sentence_dim = self.target_model.sentence_dim
 
     def forward(self, words, lengths, world, block_mask) -> ModelOutput:
         source = self.source_model(words, lengths, world, block_mask)
@@ -115,6 +116,7 @@ class NonJointModel(nn.Module):
             reference_logits=target.reference_logits,
             offset_mean=target.offset_mean,
             block_positions=target.block_positions,
+            offset_sentence=target.offset_sentence,
             source_word_weights=source.source_word_weights,
             reference_word_weights=target.reference_word_weights,
         )

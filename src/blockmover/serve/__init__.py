@@ -99,11 +99,13 @@ class PredictRequest(BaseModel):
         if not world:
             raise ValueError(f"world is empty: give 1 to {max_blocks} blocks as [x, y, z]")
         if len(world) > max_blocks:
-            raise ValueError(f"world has {len(world)} blocks; this model takes at most {max_blocks}")
+            raise ValueError(
+                f"world has {len(world)} blocks; this model takes at most {max_blocks}"
+            )
         for i, block in enumerate(world):
             if len(block) != 3:
                 raise ValueError(f"block {i}: expected 3 numbers [x, y, z], got {len(block)}")
-            for name, value in zip("xyz", block):
+            for name, value in zip("xyz", block, strict=True):
                 if not math.isfinite(value):
                     raise ValueError(f"block {i}: {name} is not a finite number")
             x, y, z = block
@@ -124,7 +126,9 @@ class PredictRequest(BaseModel):
     def _check_instruction(cls, instruction: str) -> str:
         instruction = instruction.strip()
         if not instruction:
-            raise ValueError("instruction is empty: type what to do, e.g. 'move the top block left'")
+            raise ValueError(
+                "instruction is empty: type what to do, e.g. 'move the top block left'"
+            )
         if len(instruction) > MAX_INSTRUCTION_CHARS:
             raise ValueError(
                 f"instruction is too long ({len(instruction)} characters; "
@@ -153,7 +157,7 @@ def _describe_validation_errors(errors: Sequence[Mapping[str, Any]]) -> str:
     """Turn pydantic errors into one line a person can act on, e.g. 'block 3, y: ...'."""
     parts = []
     for err in errors[:3]:
-        loc = [p for p in err.get("loc", ()) if p != "body"]
+        loc = [p for p in err.get("loc", ()) if p not in ("body", "path", "query")]
         msg = str(err.get("msg", "invalid value"))
         msg = msg.removeprefix("Value error, ")
         if len(loc) >= 2 and loc[0] == "world" and isinstance(loc[1], int):
@@ -305,7 +309,7 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
             raise _ApiError(404, f"unknown split {split!r}; available: {available}")
         return scene_map[split]
 
-    @app.get("/", include_in_schema=False)
+    @app.api_route("/", methods=["GET", "HEAD"], include_in_schema=False)
     async def index() -> FileResponse:
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
@@ -360,17 +364,23 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
             data = json.loads(body.decode("utf-8"), parse_constant=_reject_constant)
         except UnicodeDecodeError:
             raise _ApiError(400, "request body is not UTF-8 text") from None
-        except (ValueError, RecursionError) as exc:
+        except RecursionError:
+            raise _ApiError(400, "request body is not valid JSON: nested too deeply") from None
+        except ValueError as exc:
             raise _ApiError(400, f"request body is not valid JSON: {exc}") from None
         if not isinstance(data, dict):
-            raise _ApiError(422, 'send a JSON object {"world": [[x, y, z], ...], "instruction": "..."}')
+            raise _ApiError(
+                422, 'send a JSON object {"world": [[x, y, z], ...], "instruction": "..."}'
+            )
         try:
             req = PredictRequest.model_validate(data, context={"max_blocks": max_blocks})
         except ValidationError as exc:
             raise _ApiError(422, _describe_validation_errors(exc.errors())) from None
 
         try:
-            result, elapsed_ms = await run_in_threadpool(_predict_locked, req.world, req.instruction)
+            result, elapsed_ms = await run_in_threadpool(
+                _predict_locked, req.world, req.instruction
+            )
         except ValueError as exc:
             raise _ApiError(422, str(exc) or "the model cannot take this world") from None
         except Exception:

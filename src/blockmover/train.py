@@ -1,0 +1,280 @@
+"""Training: `train(cfg, out_dir)` -> a run folder (section "Training Details").
+
+Adam (lr 1e-3) with weight decay on every parameter; gradient clipping on the LSTM parameters;
+training-set noise; joint loss L_src + L_tgt. After every epoch the model is scored on dev, and
+the epoch with the best dev selection score is kept as `best.safetensors` (the test split is
+never read here). Each epoch ends by saving weights, optimizer and random state, so a run killed
+at any point resumes from its last finished epoch with the same numbers.
+
+Noise (README "Deviations and choices"): the local noise, N(0, 0.1 block) in x and z, moves
+every block independently. The global noise, N(0, 1.0 block) in x and z, is one shift per
+instruction added, as the paper says, "only to the continuous target position variable"
+(`train.global_noise_on: target`); `world` instead shifts the blocks and the target together.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+import blockmover
+from blockmover.checkpoint import (
+    BEST,
+    LAST,
+    STATE,
+    load_state,
+    read_metrics,
+    save_state,
+    save_weights,
+    write_metrics,
+    write_text,
+)
+from blockmover.config import Config, TrainConfig, config_to_dict, save_config
+from blockmover.data import SPLIT_FILES, Batch, Vocab, load_split, make_batch
+from blockmover.download import DATA_FILES
+from blockmover.features import BLOCK_LENGTH
+from blockmover.losses import TargetCriterion, annealing_schedule, source_loss
+from blockmover.metrics import compute_metrics
+from blockmover.model import build_model
+from blockmover.predict import TrainedModel, predict
+
+
+class TrainingError(RuntimeError):
+    """A run that cannot go on (non-finite loss, a folder holding another config)."""
+
+
+def add_noise(
+    world: torch.Tensor, target: torch.Tensor, cfg: TrainConfig, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, N, 3), (B, 3) metres -> noised copies. Only x and z (the table plane) move."""
+    plane = world.new_tensor([1.0, 0.0, 1.0])
+    local = torch.randn(world.shape, generator=generator) * cfg.local_noise * BLOCK_LENGTH
+    world = world + local * plane
+    shift = torch.randn(target.shape, generator=generator) * cfg.global_noise * BLOCK_LENGTH * plane
+    if cfg.global_noise_on == "target":
+        target = target + shift
+    elif cfg.global_noise_on == "world":
+        world, target = world + shift[:, None, :], target + shift
+    elif cfg.global_noise_on != "none":
+        raise ValueError(f"train.global_noise_on must be target, world or none, not '{cfg.global_noise_on}'")
+    return world, target
+
+
+def selection_score(metrics: dict[str, float], selection: str) -> float:
+    """Lower is better. `combined` trades 1 point of source accuracy for 0.05 block of target mean
+    (the paper's run-to-run spread of each)."""
+    if selection == "source_acc":
+        return -metrics["source_acc"]
+    if selection == "target_mean":
+        return metrics["target_mean"]
+    if selection == "combined":
+        return metrics["target_mean"] + 5.0 * (1.0 - metrics["source_acc"])
+    raise ValueError(f"train.selection must be combined, source_acc or target_mean, not '{selection}'")
+
+
+def evaluate_batch(member: TrainedModel, batch: Batch) -> dict[str, float]:
+    """The paper's five metrics of one model on a whole split."""
+    member.model.eval()
+    pred = predict([member], batch)
+    return compute_metrics(
+        batch.world.numpy(), batch.source.numpy(), pred.source, batch.target.numpy(), pred.target
+    )
+
+
+def provenance(cfg: Config, device: torch.device) -> dict[str, Any]:
+    """What produced a run: code, versions, data, machine."""
+    root = Path(blockmover.__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        ).stdout.strip() or "unknown"
+        dirty = bool(
+            subprocess.run(
+                ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True, text=True, timeout=5,
+            ).stdout.strip()
+        )
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "unknown", False
+    return {
+        "commit": commit,
+        "dirty": dirty,
+        "blockmover": blockmover.__version__,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "device": str(device),
+        "threads": torch.get_num_threads(),
+        "data_sha256": {f: DATA_FILES[f] for f in SPLIT_FILES.values()},
+        "config": cfg.name,
+        "seed": cfg.seed,
+    }
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} epochs"),
+        TextColumn("{task.fields[status]}"),
+        TimeRemainingColumn(),
+        transient=False,
+    )
+
+
+@dataclass
+class Resume:
+    start_epoch: int = 0
+    best_score: float = math.inf
+    best_epoch: int = -1
+
+
+def train(
+    cfg: Config,
+    out_dir: str | Path,
+    data_dir: str | Path | None = None,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> Path:
+    """Train `cfg` into `out_dir` (resuming it if it holds an unfinished run of the same config)."""
+    out_dir = Path(out_dir)
+    device = torch.device(device)
+    if cfg.train.threads > 0:
+        torch.set_num_threads(cfg.train.threads)
+    train_examples, dev_examples = load_split("train", data_dir), load_split("dev", data_dir)
+    vocab = Vocab.build([ex.instruction for ex in train_examples])
+    train_batch = make_batch(train_examples, vocab)
+    dev_batch = make_batch(dev_examples, vocab)
+
+    torch.manual_seed(cfg.seed)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    model = build_model(cfg.model, len(vocab)).to(device)
+    criterion = TargetCriterion(cfg.loss, model.sentence_dim).to(device)
+    params = list(model.parameters()) + list(criterion.parameters())
+    optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    resume = _prepare_folder(cfg, out_dir, vocab, device)
+    if resume.start_epoch > 0:
+        state = load_state(out_dir / STATE)
+        model.load_state_dict(state["model"])
+        criterion.load_state_dict(state["criterion"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        generator.set_state(state["generator"])
+    metrics_log = read_metrics(out_dir)[: resume.start_epoch]
+    schedule = annealing_schedule(cfg.loss, cfg.train.epochs)
+    member = TrainedModel(out_dir, cfg, vocab, model, -1)
+    meta = {"config": config_to_dict(cfg), "vocab": vocab.to_list()}
+
+    bar = _progress() if progress else None
+    if bar:
+        bar.start()
+        task = bar.add_task(f"train {cfg.name} seed {cfg.seed}", total=cfg.train.epochs,
+                            completed=resume.start_epoch, status="")
+    try:
+        for epoch in range(resume.start_epoch, cfg.train.epochs):
+            began = time.perf_counter()
+            stage = schedule[epoch]
+            losses = _train_epoch(model, criterion, optimizer, train_batch, cfg, stage, generator, device)
+            dev = evaluate_batch(member, dev_batch.to(device))
+            eligible = stage == schedule[-1]  # a sampling model is chosen among sampling epochs
+            score = selection_score(dev, cfg.train.selection)
+            is_best = eligible and score < resume.best_score
+            if is_best:
+                resume.best_score, resume.best_epoch = score, epoch
+            row = {"epoch": epoch, "stage": stage.name, **losses,
+                   **{f"dev_{k}": v for k, v in dev.items()}, "selection": score,
+                   "best": is_best, "seconds": round(time.perf_counter() - began, 3)}
+            metrics_log.append(row)
+            write_metrics(out_dir, metrics_log)
+            save_weights(out_dir / LAST, model, {**meta, "epoch": epoch})
+            if is_best:
+                save_weights(out_dir / BEST, model, {**meta, "epoch": epoch})
+            save_state(out_dir / STATE, {
+                "epoch": epoch + 1, "best_score": resume.best_score, "best_epoch": resume.best_epoch,
+                "model": model.state_dict(), "criterion": criterion.state_dict(),
+                "optimizer": optimizer.state_dict(), "torch_rng": torch.get_rng_state(),
+                "generator": generator.get_state(),
+            })
+            if bar:
+                bar.update(task, advance=1, status=(
+                    f"loss {losses['train_loss']:.3f}  dev acc {dev['source_acc']:.3f}  "
+                    f"dev tgt {dev['target_mean']:.2f}  (best epoch {resume.best_epoch})"))
+    finally:
+        if bar:
+            bar.stop()
+    return out_dir
+
+
+def length_bucketed_batches(
+    lengths: torch.Tensor, batch_size: int, generator: torch.Generator, pool: int = 16
+) -> list[torch.Tensor]:
+    """Shuffled batches of similar instruction length (ours, for speed: a batch is cut to its
+    longest instruction, so mixing lengths wastes LSTM and CNN work on padding).
+
+    Examples are shuffled, taken `pool` batches at a time, sorted by length inside the pool, cut
+    into batches, and the batches shuffled again.
+    """
+    order = torch.randperm(len(lengths), generator=generator)
+    batches = []
+    for chunk in order.split(batch_size * pool):
+        chunk = chunk[torch.argsort(lengths[chunk], stable=True)]
+        batches += list(chunk.split(batch_size))
+    return [batches[i] for i in torch.randperm(len(batches), generator=generator)]
+
+
+def _train_epoch(model, criterion, optimizer, data: Batch, cfg: Config, stage, generator, device):
+    """One pass over the shuffled training set; returns mean losses."""
+    model.train()
+    totals = torch.zeros(3)
+    for rows in length_bucketed_batches(data.lengths, cfg.train.batch_size, generator):
+        batch = data.index(rows)
+        world, target = add_noise(batch.world, batch.target, cfg.train, generator)
+        batch = Batch(batch.words, batch.lengths, world, batch.block_mask, batch.source, target).to(device)
+        out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
+        src = source_loss(out, batch.source)
+        tgt = criterion(out, batch.target / BLOCK_LENGTH, stage, generator)
+        loss = cfg.loss.source_weight * src + tgt["target_loss"]
+        if not torch.isfinite(loss):
+            raise TrainingError(f"non-finite loss ({loss.item()}) in stage {stage.name}: lower train.lr or train.clip_norm")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.clipped_parameters(), cfg.train.clip_norm)
+        optimizer.step()
+        totals += torch.stack([loss.detach(), src.detach(), tgt["target_distance"]]).cpu() * len(rows)
+    totals /= len(data)
+    return {"train_loss": totals[0].item(), "train_source_loss": totals[1].item(),
+            "train_target_distance": totals[2].item()}
+
+
+def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.device) -> Resume:
+    """Start a run folder, or check that the one there is this config and say where to resume."""
+    config_path = out_dir / "config.yaml"
+    if (out_dir / STATE).exists():
+        saved = json.loads((out_dir / "config.json").read_text())
+        if saved != config_to_dict(cfg):
+            raise TrainingError(
+                f"{out_dir} holds a run of a different config; give another --out or delete it"
+            )
+        state = load_state(out_dir / STATE)
+        return Resume(state["epoch"], state["best_score"], state["best_epoch"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, config_path)
+    write_text(out_dir / "config.json", json.dumps(config_to_dict(cfg), indent=2))
+    write_text(out_dir / "vocab.json", json.dumps(vocab.to_list()))
+    write_text(out_dir / "provenance.json", json.dumps(provenance(cfg, device), indent=2))
+    return Resume()
+
+
+def default_device() -> str:
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
