@@ -111,8 +111,12 @@ class Vocab:
     def __len__(self) -> int:
         return len(self.words)
 
+    def tokens(self, text: str) -> list[str]:
+        """The words the model reads (an empty instruction reads as one unknown word)."""
+        return tokenize(text) or ["<unk>"]
+
     def encode(self, text: str) -> list[int]:
-        return [self.index.get(tok, UNK) for tok in tokenize(text)] or [UNK]
+        return [self.index.get(tok, UNK) for tok in self.tokens(text)]
 
     def unknown(self, text: str) -> list[str]:
         return [tok for tok in tokenize(text) if tok not in self.index]

@@ -1,0 +1,117 @@
+"""The Python API: `blockmover.load(run_dir)` and `.predict(world, instruction)`.
+
+A world is a list of blocks `[x, y, z]` in metres (x right, z towards the top of the board,
+y height: 0.0762 on the table, +0.1524 per level), as in the Bisk et al. data.
+
+    >>> model = blockmover.load("runs/full-0")            # or a list of run folders: an ensemble
+    >>> result = model.predict(world, "move the top left block below the rightmost one")
+    >>> result.source, result.target, result.unknown_words
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from blockmover.data import collate
+from blockmover.evaluate import load_runs
+from blockmover.predict import TrainedModel, predict
+
+MAX_BLOCKS = 20
+
+
+@dataclass
+class Result:
+    """What the model decided for one world and instruction, and why (positions in metres)."""
+
+    source: int  # index of the block to move
+    source_probs: list[float]  # P(S = b_i | I), one per block
+    reference: int  # the most probable reference block (the sampling model's chosen one)
+    reference_probs: list[float]  # P(R = b_i | I)
+    offset: list[float]  # mu_o, [x, y, z]
+    target: list[float]  # where the source goes, [x, y, z]
+    target_mode: str  # "expectation": t = E[R] + mu_o; "sampling": t = reference + mu_o
+    unknown_words: list[str]  # words the model never saw in training (read as <unk>)
+    words: list[str]  # the instruction's tokens
+    source_word_weights: list[float] | None = None  # dual attention: a_{source, t} over words
+    reference_word_weights: list[float] | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def check_world(world: object) -> np.ndarray:
+    """A list of [x, y, z] -> (N, 3) float array, or ValueError saying what is wrong."""
+    try:
+        array = np.asarray(world, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("a world is a list of blocks [x, y, z] (numbers, metres)") from None
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise ValueError(f"a world is a list of blocks [x, y, z]; got an array of shape {array.shape}")
+    if not 1 <= len(array) <= MAX_BLOCKS:
+        raise ValueError(f"a world has 1 to {MAX_BLOCKS} blocks; got {len(array)}")
+    if not np.isfinite(array).all():
+        raise ValueError("block coordinates must be finite numbers")
+    return array
+
+
+class BlockMover:
+    """One trained run, or the mean ensemble of several."""
+
+    max_blocks = MAX_BLOCKS
+
+    def __init__(self, members: list[TrainedModel]):
+        self.members = members
+        self.vocab = members[0].vocab
+        self.target_mode = members[0].config.loss.target
+
+    def predict(self, world: list[list[float]], instruction: str) -> Result:
+        return self.predict_many([world], [instruction])[0]
+
+    def predict_many(self, worlds: list[list[list[float]]], instructions: list[str]) -> list[Result]:
+        """Batched: one forward pass per member for all the instructions."""
+        if len(worlds) != len(instructions):
+            raise ValueError(f"{len(worlds)} worlds but {len(instructions)} instructions")
+        arrays = [check_world(w) for w in worlds]
+        for text in instructions:
+            if not isinstance(text, str) or not text.strip():
+                raise ValueError("an instruction is a non-empty string")
+        batch = collate(arrays, [self.vocab.encode(t) for t in instructions])
+        pred = predict(self.members, batch)
+        results = []
+        for i, (array, text) in enumerate(zip(arrays, instructions, strict=True)):
+            n, words = len(array), self.vocab.tokens(text)
+            weights = {}
+            if pred.source_word_weights is not None:
+                weights = {
+                    "source_word_weights": _floats(pred.source_word_weights[i, : len(words)]),
+                    "reference_word_weights": _floats(pred.reference_word_weights[i, : len(words)]),
+                }
+            results.append(Result(
+                source=int(pred.source[i]),
+                source_probs=_floats(pred.source_probs[i, :n]),
+                reference=int(pred.reference[i]),
+                reference_probs=_floats(pred.reference_probs[i, :n]),
+                offset=_floats(pred.offset[i]),
+                target=_floats(pred.target[i]),
+                target_mode=self.target_mode,
+                unknown_words=self.vocab.unknown(text),
+                words=words,
+                **weights,
+            ))
+        return results
+
+
+def _floats(values: np.ndarray) -> list[float]:
+    return [round(float(v), 6) if math.isfinite(v) else 0.0 for v in values]
+
+
+def load(run_dirs: str | Path | list[str | Path], device: str | torch.device = "cpu") -> BlockMover:
+    """A trained run folder (or several, for their ensemble), ready to predict."""
+    if isinstance(run_dirs, (str, Path)):
+        run_dirs = [run_dirs]
+    return BlockMover(load_runs(list(run_dirs), device))

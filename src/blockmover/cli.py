@@ -1,0 +1,197 @@
+"""The `blockmover` command line. Every command has `--help`.
+
+Errors a user can fix (bad data folder, unknown config key, missing run) end the command with
+one message on stderr and exit code 2, never a traceback. Progress goes to stderr; results and
+JSON go to stdout.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+import blockmover
+from blockmover.config import ConfigError
+
+app = typer.Typer(
+    help="Understand spatial block-moving instructions: which block to move, and where "
+    "(Tan & Bansal, AAAI 2018, on the Bisk et al. 2016 blank blocks data).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+out = Console()
+err = Console(stderr=True)
+
+DataDir = Annotated[
+    Path | None,
+    typer.Option("--data-dir", help="Folder with the Bisk 2016 *.json.gz files "
+                 "[default: $BLOCKMOVER_DATA, else a per-user cache filled by a verified download]"),
+]
+Device = Annotated[str | None, typer.Option("--device", help="cpu or cuda [default: cuda if available]")]
+Split = Annotated[str, typer.Option("--split", help="train, dev or test")]
+RunDirs = Annotated[list[Path], typer.Argument(help="Run folder(s); several mean their ensemble.")]
+
+
+def _user_errors(command):
+    """Turn the errors a user can fix into one clear line and exit code 2."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        from blockmover.download import DataError
+        from blockmover.predict import RunError
+        from blockmover.train import TrainingError
+
+        try:
+            return command(*args, **kwargs)
+        except (DataError, ConfigError, RunError, TrainingError, ValueError, FileNotFoundError) as e:
+            err.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            err.print("interrupted; run the same command again to resume where it stopped")
+            raise typer.Exit(130) from None
+
+    return wrapper
+
+
+def _device(device: str | None) -> str:
+    import torch
+
+    if device is None:
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+        raise ValueError(f"--device takes cpu or cuda, not '{device}'")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("--device cuda asked for, but torch sees no CUDA device here; use --device cpu")
+    return device
+
+
+def _version(value: bool) -> None:
+    if value:
+        import torch
+
+        typer.echo(f"blockmover {blockmover.__version__} (torch {torch.__version__})")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """blockmover command line."""
+
+
+@app.command()
+@_user_errors
+def configs() -> None:
+    """List the shipped configs (give a name, or a YAML path, to `train --config`)."""
+    from blockmover.config import shipped_configs
+
+    table = Table("name", "what differs from the paper's full model")
+    for name, path in sorted(shipped_configs().items()):
+        first = path.read_text().splitlines()[0].lstrip("# ").strip()
+        table.add_row(name, first)
+    out.print(table)
+
+
+@app.command()
+@_user_errors
+def train(
+    out_dir: Annotated[Path, typer.Option("--out", help="Run folder to create (or resume).")],
+    config: Annotated[str, typer.Option("--config", help="Shipped config name or YAML path.")] = "full",
+    seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
+    overrides: Annotated[list[str] | None, typer.Option("--set", help="Override, e.g. train.epochs=10 (repeatable).")] = None,
+    data_dir: DataDir = None,
+    device: Device = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Train a model into a run folder, choosing the epoch on dev.
+
+    Interrupted and run again with the same --out, it resumes from the last finished epoch.
+    """
+    from blockmover.config import load_config
+    from blockmover.train import train as run_training
+
+    cfg = load_config(config, [*(overrides or []), f"seed={seed}"])
+    run = run_training(cfg, out_dir, data_dir, _device(device), progress=not quiet)
+    from blockmover.checkpoint import read_metrics
+
+    rows = read_metrics(run)
+    best = min((r for r in rows if r["best"]), key=lambda r: r["selection"], default=None)
+    if best:
+        err.print(f"best epoch {best['epoch']}: dev source acc {best['dev_source_acc']:.3f}, "
+                  f"target mean {best['dev_target_mean']:.2f} blocks -> {run}")
+
+
+@app.command("predict")
+@_user_errors
+def predict_command(
+    run_dirs: RunDirs,
+    split: Annotated[str | None, typer.Option("--split", help="train, dev or test.")] = None,
+    output: Annotated[Path | None, typer.Option("--output", help="JSONL file to write (with --split).")] = None,
+    world: Annotated[Path | None, typer.Option("--world", help="JSON file: a list of blocks [x, y, z] in metres.")] = None,
+    scene: Annotated[Path | None, typer.Option("--scene", help="A scene file (JSON or .json.gz lines) to take a world from.")] = None,
+    state: Annotated[int, typer.Option("--state", help="With --scene: which state of the scene.")] = 0,
+    instruction: Annotated[str | None, typer.Option("--instruction", help="The instruction; '-' reads one per line from stdin.")] = None,
+    data_dir: DataDir = None,
+    device: Device = None,
+) -> None:
+    """Predict a split into a JSONL file, or one world + instruction(s) as JSON lines."""
+    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+
+    members = load_runs(run_dirs, _device(device))
+    if split is not None:
+        if output is None:
+            raise ValueError("--split needs --output FILE.jsonl")
+        result = evaluate_members(members, split, data_dir)
+        write_jsonl(output, prediction_rows(result))
+        err.print(f"wrote {len(result.examples)} predictions to {output}")
+        return
+    if instruction is None:
+        raise ValueError("give --split S --output FILE, or --world/--scene with --instruction")
+    from blockmover.api import BlockMover
+    from blockmover.worlds import read_world
+
+    mover = BlockMover(members)
+    blocks = read_world(world, scene, state)
+    texts = [line for line in sys.stdin.read().splitlines() if line.strip()] if instruction == "-" else [instruction]
+    for result in mover.predict_many([blocks] * len(texts), texts):
+        typer.echo(json.dumps(result.to_dict()))
+
+
+@app.command()
+@_user_errors
+def evaluate(
+    run_dirs: RunDirs,
+    split: Split = "dev",
+    errors: Annotated[Path | None, typer.Option("--errors", help="Also write per-example predictions and errors (JSONL).")] = None,
+    data_dir: DataDir = None,
+    device: Device = None,
+) -> None:
+    """Score run(s) on a split: a table, then one JSON line of the paper's five metrics."""
+    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+
+    members = load_runs(run_dirs, _device(device))
+    result = evaluate_members(members, split, data_dir)
+    if errors:
+        write_jsonl(errors, prediction_rows(result))
+    m = result.metrics
+    label = str(run_dirs[0]) if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
+    table = Table("", "source acc", "source median", "source mean", "target median", "target mean",
+                  title=f"{split} split, {len(result.examples)} instructions (distances in block lengths)")
+    table.add_row(label, f"{100 * m['source_acc']:.1f}%", f"{m['source_median']:.2f}",
+                  f"{m['source_mean']:.2f}", f"{m['target_median']:.2f}", f"{m['target_mean']:.2f}")
+    out.print(table)
+    typer.echo(json.dumps({**m, "split": split, "n": len(result.examples), "runs": [str(d) for d in run_dirs]}))
+
+
+if __name__ == "__main__":
+    app()

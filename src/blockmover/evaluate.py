@@ -1,0 +1,80 @@
+"""Score runs (or their ensemble) on a split; write predictions (section "Metrics").
+
+`evaluate_runs` is what `blockmover evaluate` prints; `write_predictions` is `blockmover predict
+--split`. Both read only the run folders and the data.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from blockmover.data import Example, load_split, make_batch
+from blockmover.metrics import example_errors, summarize
+from blockmover.predict import Prediction, RunError, TrainedModel, load_run, predict
+
+
+def load_runs(run_dirs: list[str | Path], device: str | torch.device = "cpu") -> list[TrainedModel]:
+    """Several run folders as ensemble members; they must share one vocabulary."""
+    members = [load_run(d, device) for d in run_dirs]
+    for m in members[1:]:
+        if m.vocab.words != members[0].vocab.words:
+            raise RunError(f"{m.run_dir} and {members[0].run_dir} have different vocabularies; an ensemble needs one")
+    return members
+
+
+@dataclass
+class SplitResult:
+    examples: list[Example]
+    prediction: Prediction
+    errors: dict[str, np.ndarray]
+    metrics: dict[str, float]
+
+
+def evaluate_members(members: list[TrainedModel], split: str, data_dir=None) -> SplitResult:
+    """Predict a whole split with one model or an ensemble and score it."""
+    examples = load_split(split, data_dir)
+    batch = make_batch(examples, members[0].vocab)
+    prediction = predict(members, batch)
+    errors = example_errors(
+        np.stack([ex.world for ex in examples]),
+        np.array([ex.source for ex in examples]),
+        prediction.source,
+        np.stack([ex.target for ex in examples]),
+        prediction.target.astype(np.float64),
+    )
+    return SplitResult(examples, prediction, errors, summarize(errors))
+
+
+def prediction_rows(result: SplitResult) -> list[dict]:
+    """One JSON-ready dict per instruction (DESIGN.md "Interfaces"), plus its errors."""
+    rows = []
+    pred = result.prediction
+    for i, ex in enumerate(result.examples):
+        rows.append({
+            "scene": ex.scene,
+            "start": ex.start,
+            "note": ex.note,
+            "source": int(pred.source[i]),
+            "target": [float(v) for v in pred.target[i]],
+            "reference": int(pred.reference[i]),
+            "source_prob": float(pred.source_probs[i, pred.source[i]]),
+            "offset": [float(v) for v in pred.offset[i]],
+            "true_source": ex.source,
+            "true_target": [float(v) for v in ex.target],
+            "source_correct": bool(result.errors["source_correct"][i]),
+            "source_error": float(result.errors["source_error"][i]),
+            "target_error": float(result.errors["target_error"][i]),
+            "instruction": ex.instruction,
+        })
+    return rows
+
+
+def write_jsonl(path: str | Path, rows: list[dict]) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
