@@ -51,7 +51,9 @@ def check_world(world: object) -> np.ndarray:
     except (TypeError, ValueError):
         raise ValueError("a world is a list of blocks [x, y, z] (numbers, metres)") from None
     if array.ndim != 2 or array.shape[1] != 3:
-        raise ValueError(f"a world is a list of blocks [x, y, z]; got an array of shape {array.shape}")
+        raise ValueError(
+            f"a world is a list of blocks [x, y, z]; got an array of shape {array.shape}"
+        )
     if not 1 <= len(array) <= MAX_BLOCKS:
         raise ValueError(f"a world has 1 to {MAX_BLOCKS} blocks; got {len(array)}")
     if not np.isfinite(array).all():
@@ -72,7 +74,9 @@ class BlockMover:
     def predict(self, world: list[list[float]], instruction: str) -> Result:
         return self.predict_many([world], [instruction])[0]
 
-    def predict_many(self, worlds: list[list[list[float]]], instructions: list[str]) -> list[Result]:
+    def predict_many(
+        self, worlds: list[list[list[float]]], instructions: list[str]
+    ) -> list[Result]:
         """Batched: one forward pass per member for all the instructions."""
         if len(worlds) != len(instructions):
             raise ValueError(f"{len(worlds)} worlds but {len(instructions)} instructions")
@@ -91,18 +95,20 @@ class BlockMover:
                     "source_word_weights": _floats(pred.source_word_weights[i, : len(words)]),
                     "reference_word_weights": _floats(pred.reference_word_weights[i, : len(words)]),
                 }
-            results.append(Result(
-                source=int(pred.source[i]),
-                source_probs=_floats(pred.source_probs[i, :n]),
-                reference=int(pred.reference[i]),
-                reference_probs=_floats(pred.reference_probs[i, :n]),
-                offset=_floats(pred.offset[i]),
-                target=_floats(pred.target[i]),
-                target_mode=self.target_mode,
-                unknown_words=self.vocab.unknown(text),
-                words=words,
-                **weights,
-            ))
+            results.append(
+                Result(
+                    source=int(pred.source[i]),
+                    source_probs=_floats(pred.source_probs[i, :n]),
+                    reference=int(pred.reference[i]),
+                    reference_probs=_floats(pred.reference_probs[i, :n]),
+                    offset=_floats(pred.offset[i]),
+                    target=_floats(pred.target[i]),
+                    target_mode=self.target_mode,
+                    unknown_words=self.vocab.unknown(text),
+                    words=words,
+                    **weights,
+                )
+            )
         return results
 
 

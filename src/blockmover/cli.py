@@ -13,12 +13,14 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
 import blockmover
 from blockmover.config import ConfigError
+from blockmover.paper import published
 
 app = typer.Typer(
     help="Understand spatial block-moving instructions: which block to move, and where "
@@ -32,10 +34,15 @@ err = Console(stderr=True)
 
 DataDir = Annotated[
     Path | None,
-    typer.Option("--data-dir", help="Folder with the Bisk 2016 *.json.gz files "
-                 "[default: $BLOCKMOVER_DATA, else a per-user cache filled by a verified download]"),
+    typer.Option(
+        "--data-dir",
+        help="Folder with the Bisk 2016 *.json.gz files "
+        "[default: $BLOCKMOVER_DATA, else a per-user cache filled by a verified download]",
+    ),
 ]
-Device = Annotated[str | None, typer.Option("--device", help="cpu or cuda [default: cuda if available]")]
+Device = Annotated[
+    str | None, typer.Option("--device", help="cpu or cuda [default: cuda if available]")
+]
 Split = Annotated[str, typer.Option("--split", help="train, dev or test")]
 RunDirs = Annotated[list[Path], typer.Argument(help="Run folder(s); several mean their ensemble.")]
 
@@ -51,7 +58,14 @@ def _user_errors(command):
 
         try:
             return command(*args, **kwargs)
-        except (DataError, ConfigError, RunError, TrainingError, ValueError, FileNotFoundError) as e:
+        except (
+            DataError,
+            ConfigError,
+            RunError,
+            TrainingError,
+            ValueError,
+            FileNotFoundError,
+        ) as e:
             err.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
@@ -69,7 +83,9 @@ def _device(device: str | None) -> str:
     if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
         raise ValueError(f"--device takes cpu or cuda, not '{device}'")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("--device cuda asked for, but torch sees no CUDA device here; use --device cpu")
+        raise ValueError(
+            "--device cuda asked for, but torch sees no CUDA device here; use --device cpu"
+        )
     return device
 
 
@@ -83,8 +99,12 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def main(
-    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
-                                          help="Print the version and exit.")] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
 ) -> None:
     """blockmover command line."""
 
@@ -106,9 +126,13 @@ def configs() -> None:
 @_user_errors
 def train(
     out_dir: Annotated[Path, typer.Option("--out", help="Run folder to create (or resume).")],
-    config: Annotated[str, typer.Option("--config", help="Shipped config name or YAML path.")] = "full",
+    config: Annotated[
+        str, typer.Option("--config", help="Shipped config name or YAML path.")
+    ] = "full",
     seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
-    overrides: Annotated[list[str] | None, typer.Option("--set", help="Override, e.g. train.epochs=10 (repeatable).")] = None,
+    overrides: Annotated[
+        list[str] | None, typer.Option("--set", help="Override, e.g. train.epochs=10 (repeatable).")
+    ] = None,
     data_dir: DataDir = None,
     device: Device = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
@@ -127,8 +151,10 @@ def train(
     rows = read_metrics(run)
     best = min((r for r in rows if r["best"]), key=lambda r: r["selection"], default=None)
     if best:
-        err.print(f"best epoch {best['epoch']}: dev source acc {best['dev_source_acc']:.3f}, "
-                  f"target mean {best['dev_target_mean']:.2f} blocks -> {run}")
+        err.print(
+            f"best epoch {best['epoch']}: dev source acc {best['dev_source_acc']:.3f}, "
+            f"target mean {best['dev_target_mean']:.2f} blocks -> {run}"
+        )
 
 
 @app.command("predict")
@@ -136,11 +162,24 @@ def train(
 def predict_command(
     run_dirs: RunDirs,
     split: Annotated[str | None, typer.Option("--split", help="train, dev or test.")] = None,
-    output: Annotated[Path | None, typer.Option("--output", help="JSONL file to write (with --split).")] = None,
-    world: Annotated[Path | None, typer.Option("--world", help="JSON file: a list of blocks [x, y, z] in metres.")] = None,
-    scene: Annotated[Path | None, typer.Option("--scene", help="A scene file (JSON or .json.gz lines) to take a world from.")] = None,
-    state: Annotated[int, typer.Option("--state", help="With --scene: which state of the scene.")] = 0,
-    instruction: Annotated[str | None, typer.Option("--instruction", help="The instruction; '-' reads one per line from stdin.")] = None,
+    output: Annotated[
+        Path | None, typer.Option("--output", help="JSONL file to write (with --split).")
+    ] = None,
+    world: Annotated[
+        Path | None,
+        typer.Option("--world", help="JSON file: a list of blocks [x, y, z] in metres."),
+    ] = None,
+    scene: Annotated[
+        Path | None,
+        typer.Option("--scene", help="A scene file (JSON or .json.gz lines) to take a world from."),
+    ] = None,
+    state: Annotated[
+        int, typer.Option("--state", help="With --scene: which state of the scene.")
+    ] = 0,
+    instruction: Annotated[
+        str | None,
+        typer.Option("--instruction", help="The instruction; '-' reads one per line from stdin."),
+    ] = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
@@ -162,7 +201,11 @@ def predict_command(
 
     mover = BlockMover(members)
     blocks = read_world(world, scene, state)
-    texts = [line for line in sys.stdin.read().splitlines() if line.strip()] if instruction == "-" else [instruction]
+    texts = (
+        [line for line in sys.stdin.read().splitlines() if line.strip()]
+        if instruction == "-"
+        else [instruction]
+    )
     for result in mover.predict_many([blocks] * len(texts), texts):
         typer.echo(json.dumps(result.to_dict()))
 
@@ -172,7 +215,10 @@ def predict_command(
 def evaluate(
     run_dirs: RunDirs,
     split: Split = "dev",
-    errors: Annotated[Path | None, typer.Option("--errors", help="Also write per-example predictions and errors (JSONL).")] = None,
+    errors: Annotated[
+        Path | None,
+        typer.Option("--errors", help="Also write per-example predictions and errors (JSONL)."),
+    ] = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
@@ -185,12 +231,194 @@ def evaluate(
         write_jsonl(errors, prediction_rows(result))
     m = result.metrics
     label = str(run_dirs[0]) if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
-    table = Table("", "source acc", "source median", "source mean", "target median", "target mean",
-                  title=f"{split} split, {len(result.examples)} instructions (distances in block lengths)")
-    table.add_row(label, f"{100 * m['source_acc']:.1f}%", f"{m['source_median']:.2f}",
-                  f"{m['source_mean']:.2f}", f"{m['target_median']:.2f}", f"{m['target_mean']:.2f}")
+    table = Table(
+        "",
+        "source acc",
+        "source median",
+        "source mean",
+        "target median",
+        "target mean",
+        title=f"{split} split, {len(result.examples)} instructions (distances in block lengths)",
+    )
+    table.add_row(label, *_cells(m))
+    name = members[0].config.name + ("-ensemble" if len(members) > 1 else "")
+    paper = published(name, split)
+    if paper:
+        table.add_row(f"paper ({name})", *_cells(paper), style="dim")
     out.print(table)
-    typer.echo(json.dumps({**m, "split": split, "n": len(result.examples), "runs": [str(d) for d in run_dirs]}))
+    typer.echo(
+        json.dumps(
+            {**m, "split": split, "n": len(result.examples), "runs": [str(d) for d in run_dirs]}
+        )
+    )
+
+
+@app.command()
+@_user_errors
+def render(
+    run_dirs: RunDirs,
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output", "-o", help="Image file (.png or .svg), or a folder with --best/--worst."
+        ),
+    ] = Path("render.png"),
+    curves: Annotated[
+        bool, typer.Option("--curves", help="Learning curves from the run's metrics log.")
+    ] = False,
+    split: Annotated[str, typer.Option("--split", help="train, dev or test.")] = "test",
+    index: Annotated[
+        int | None, typer.Option("--index", help="Which example of the split.")
+    ] = None,
+    worst: Annotated[
+        int | None, typer.Option("--worst", help="The K examples with the largest target error.")
+    ] = None,
+    best: Annotated[
+        int | None, typer.Option("--best", help="The K examples with the smallest target error.")
+    ] = None,
+    world: Annotated[
+        Path | None, typer.Option("--world", help="JSON list of blocks, instead of a split.")
+    ] = None,
+    instruction: Annotated[str | None, typer.Option("--instruction", help="With --world.")] = None,
+    image_format: Annotated[
+        str, typer.Option("--format", help="png or svg, for --best/--worst.")
+    ] = "png",
+    data_dir: DataDir = None,
+    device: Device = None,
+) -> None:
+    """Draw the paper's Figure 3 for examples (before / after, source circled, target crossed)."""
+    from blockmover import viz
+
+    if curves:
+        from blockmover.checkpoint import read_metrics
+
+        rows = read_metrics(run_dirs[0])
+        if not rows:
+            raise ValueError(f"{run_dirs[0]} has no metrics.jsonl yet; train it first")
+        err.print(f"wrote {viz.render_curves(output, rows)}")
+        return
+    from blockmover.evaluate import evaluate_members, load_runs
+
+    members = load_runs(run_dirs, _device(device))
+    if world is not None:
+        from blockmover.api import BlockMover
+        from blockmover.worlds import read_world
+
+        if not instruction:
+            raise ValueError("--world needs --instruction")
+        blocks = read_world(world)
+        r = BlockMover(members).predict(blocks, instruction)
+        path = viz.render_example(
+            output,
+            blocks,
+            instruction,
+            source=r.source,
+            source_probs=r.source_probs,
+            reference_probs=r.reference_probs,
+            target=r.target,
+        )
+        err.print(f"wrote {path}")
+        return
+    result = evaluate_members(members, split, data_dir)
+    error = result.errors["target_error"]
+    if worst or best:
+        order = np.argsort(-error if worst else error, kind="stable")[: worst or best]
+        output.mkdir(parents=True, exist_ok=True)
+        label = "worst" if worst else "best"
+        paths = [
+            _render_one(result, int(i), output / f"{label}-{rank:02d}-{split}-{i}.{image_format}")
+            for rank, i in enumerate(order)
+        ]
+    else:
+        paths = [_render_one(result, index or 0, output)]
+    for path in paths:
+        err.print(f"wrote {path}")
+
+
+def _render_one(result, i: int, path: Path) -> Path:
+    from blockmover import viz
+
+    if not 0 <= i < len(result.examples):
+        raise ValueError(f"--index {i} is outside 0..{len(result.examples) - 1}")
+    ex, pred = result.examples[i], result.prediction
+    verdict = "source correct" if result.errors["source_correct"][i] else "source wrong"
+    subtitle = f"{ex.scene} move {ex.start} note {ex.note}: {verdict}, target error {result.errors['target_error'][i]:.2f} blocks"
+    return viz.render_example(
+        path,
+        ex.world,
+        ex.instruction,
+        source=int(pred.source[i]),
+        source_probs=pred.source_probs[i, : len(ex.world)],
+        reference_probs=pred.reference_probs[i, : len(ex.world)],
+        target=pred.target[i],
+        true_source=ex.source,
+        true_target=ex.target,
+        subtitle=subtitle,
+    )
+
+
+@app.command()
+@_user_errors
+def serve(
+    run_dirs: RunDirs,
+    host: Annotated[
+        str, typer.Option("--host", help="Address to bind (loopback by default).")
+    ] = "127.0.0.1",
+    port: Annotated[int, typer.Option("--port", help="TCP port.")] = 8000,
+    data_dir: DataDir = None,
+    device: Device = None,
+) -> None:
+    """Serve an interactive page: load a dev/test scene or drag blocks, type, see the prediction."""
+    from blockmover.api import BlockMover
+    from blockmover.evaluate import load_runs
+    from blockmover.serve import run
+
+    mover = BlockMover(load_runs(run_dirs, _device(device)))
+    err.print(f"blockmover demo on http://{host}:{port}/  (Ctrl-C stops it)")
+    run(DictPredictor(mover), scene_examples_for_page(data_dir), host=host, port=port)
+
+
+class DictPredictor:
+    """The server's Predictor: BlockMover results as plain dicts."""
+
+    def __init__(self, mover) -> None:
+        self.mover = mover
+        self.max_blocks = mover.max_blocks
+
+    def predict(self, world: list[list[float]], instruction: str) -> dict:
+        return self.mover.predict(world, instruction).to_dict()
+
+
+def scene_examples_for_page(data_dir) -> dict[str, list[dict]]:
+    """Dev and test examples in the form the page loads."""
+    from blockmover.data import load_split
+
+    return {
+        split: [
+            {
+                "id": f"{ex.scene}/{ex.start}/{ex.note}",
+                "world": ex.world.tolist(),
+                "instruction": ex.instruction,
+                "true_source": ex.source,
+                "true_target": ex.target.tolist(),
+            }
+            for ex in load_split(split, data_dir)
+        ]
+        for split in ("dev", "test")
+    }
+
+
+def _cells(row: dict) -> list[str]:
+    """The five metrics as table cells, in the paper's column order."""
+
+    def fmt(key: str) -> str:
+        value = row.get(key)
+        if value is None:
+            return "-"
+        return f"{100 * value:.1f}%" if key == "source_acc" else f"{value:.2f}"
+
+    keys = ("source_acc", "source_median", "source_mean", "target_median", "target_mean")
+    return [fmt(k) for k in keys]
 
 
 if __name__ == "__main__":

@@ -23,7 +23,9 @@ def load_runs(run_dirs: list[str | Path], device: str | torch.device = "cpu") ->
     members = [load_run(d, device) for d in run_dirs]
     for m in members[1:]:
         if m.vocab.words != members[0].vocab.words:
-            raise RunError(f"{m.run_dir} and {members[0].run_dir} have different vocabularies; an ensemble needs one")
+            raise RunError(
+                f"{m.run_dir} and {members[0].run_dir} have different vocabularies; an ensemble needs one"
+            )
     return members
 
 
@@ -55,22 +57,24 @@ def prediction_rows(result: SplitResult) -> list[dict]:
     rows = []
     pred = result.prediction
     for i, ex in enumerate(result.examples):
-        rows.append({
-            "scene": ex.scene,
-            "start": ex.start,
-            "note": ex.note,
-            "source": int(pred.source[i]),
-            "target": [float(v) for v in pred.target[i]],
-            "reference": int(pred.reference[i]),
-            "source_prob": float(pred.source_probs[i, pred.source[i]]),
-            "offset": [float(v) for v in pred.offset[i]],
-            "true_source": ex.source,
-            "true_target": [float(v) for v in ex.target],
-            "source_correct": bool(result.errors["source_correct"][i]),
-            "source_error": float(result.errors["source_error"][i]),
-            "target_error": float(result.errors["target_error"][i]),
-            "instruction": ex.instruction,
-        })
+        rows.append(
+            {
+                "scene": ex.scene,
+                "start": ex.start,
+                "note": ex.note,
+                "source": int(pred.source[i]),
+                "target": [float(v) for v in pred.target[i]],
+                "reference": int(pred.reference[i]),
+                "source_prob": float(pred.source_probs[i, pred.source[i]]),
+                "offset": [float(v) for v in pred.offset[i]],
+                "true_source": ex.source,
+                "true_target": [float(v) for v in ex.target],
+                "source_correct": bool(result.errors["source_correct"][i]),
+                "source_error": float(result.errors["source_error"][i]),
+                "target_error": float(result.errors["target_error"][i]),
+                "instruction": ex.instruction,
+            }
+        )
     return rows
 
 

@@ -36,7 +36,9 @@ def block_features(
     half = board_half_extent
     corners = world.new_tensor([[-half, -half], [-half, half], [half, -half], [half, half]])
     to_corners = torch.linalg.vector_norm(plane[:, :, None, :] - corners, dim=-1)  # (B, N, 4)
-    to_edges = torch.cat([half - plane, half + plane], dim=-1)  # (B, N, 4): right, top, left, bottom
+    to_edges = torch.cat(
+        [half - plane, half + plane], dim=-1
+    )  # (B, N, 4): right, top, left, bottom
     apart = torch.cdist(plane, plane)  # (B, N, N) horizontal distances
     neighbour = (apart < BLOCK_LENGTH / 2) & block_mask[:, None, :] & block_mask[:, :, None]
     neighbour &= ~torch.eye(world.shape[1], dtype=torch.bool, device=world.device)

@@ -72,9 +72,11 @@ def sample_targets(
     mean = output.offset_mean[:, None, None, :]  # (B, 1, 1, 3)
     noise = torch.randn(positions.shape, generator=generator, device=positions.device)
     offsets = mean.detach() + offset_std * noise  # (B, K, N, 3)
-    log_reference = torch.log_softmax(output.reference_logits, -1).gather(
-        1, draws.view(batch, -1)
-    ).view(batch, groups, samples)  # (B, K, N)
+    log_reference = (
+        torch.log_softmax(output.reference_logits, -1)
+        .gather(1, draws.view(batch, -1))
+        .view(batch, groups, samples)
+    )  # (B, K, N)
     log_offset = -0.5 * ((offsets - mean) ** 2).sum(-1) / offset_std**2  # (B, K, N)
     predicted = (positions + offsets).mean(dim=2)  # (B, K, 3)
     return predicted, (log_reference + log_offset).sum(-1)  # (B, K, 3), (B, K)
@@ -117,7 +119,11 @@ class TargetCriterion(nn.Module):
 
 
 def reinforce_gradient_estimate(
-    output: ModelOutput, target: torch.Tensor, groups: int, samples: int, offset_std: float,
+    output: ModelOutput,
+    target: torch.Tensor,
+    groups: int,
+    samples: int,
+    offset_std: float,
     generator: torch.Generator,
 ) -> torch.Tensor:
     """The plain REINFORCE surrogate (no baseline) whose gradient estimates grad E[L_N]; for tests."""

@@ -40,13 +40,17 @@ class TrainedModel:
     epoch: int
 
 
-def load_run(run_dir: str | Path, device: str | torch.device = "cpu", which: str = "best") -> TrainedModel:
+def load_run(
+    run_dir: str | Path, device: str | torch.device = "cpu", which: str = "best"
+) -> TrainedModel:
     """Read `best.safetensors` (or `last`) of a run folder; no code is executed."""
     run_dir = Path(run_dir)
     path = run_dir / (BEST if which == "best" else LAST)
     if not path.exists():
         hint = "it has no finished epoch yet" if run_dir.is_dir() else "the folder does not exist"
-        raise RunError(f"{run_dir} is not a trained run ({hint}): train one with `blockmover train --out {run_dir}`")
+        raise RunError(
+            f"{run_dir} is not a trained run ({hint}): train one with `blockmover train --out {run_dir}`"
+        )
     state, meta = load_weights(path)
     cfg = config_from_dict(meta["config"])
     vocab = Vocab(meta["vocab"])
@@ -132,7 +136,11 @@ def predict(members: list[TrainedModel], batch: Batch, chunk: int = 1024) -> Pre
         return parts[0]
     return Prediction(
         **{
-            f: (np.concatenate([getattr(p, f) for p in parts]) if getattr(parts[0], f) is not None else None)
+            f: (
+                np.concatenate([getattr(p, f) for p in parts])
+                if getattr(parts[0], f) is not None
+                else None
+            )
             for f in Prediction.__dataclass_fields__
         }
     )

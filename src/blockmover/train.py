@@ -65,7 +65,9 @@ def add_noise(
     elif cfg.global_noise_on == "world":
         world, target = world + shift[:, None, :], target + shift
     elif cfg.global_noise_on != "none":
-        raise ValueError(f"train.global_noise_on must be target, world or none, not '{cfg.global_noise_on}'")
+        raise ValueError(
+            f"train.global_noise_on must be target, world or none, not '{cfg.global_noise_on}'"
+        )
     return world, target
 
 
@@ -78,7 +80,9 @@ def selection_score(metrics: dict[str, float], selection: str) -> float:
         return metrics["target_mean"]
     if selection == "combined":
         return metrics["target_mean"] + 5.0 * (1.0 - metrics["source_acc"])
-    raise ValueError(f"train.selection must be combined, source_acc or target_mean, not '{selection}'")
+    raise ValueError(
+        f"train.selection must be combined, source_acc or target_mean, not '{selection}'"
+    )
 
 
 def evaluate_batch(member: TrainedModel, batch: Batch) -> dict[str, float]:
@@ -94,13 +98,21 @@ def provenance(cfg: Config, device: torch.device) -> dict[str, Any]:
     """What produced a run: code, versions, data, machine."""
     root = Path(blockmover.__file__).resolve().parent
     try:
-        commit = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
-        ).stdout.strip() or "unknown"
+        commit = (
+            subprocess.run(
+                ["git", "-C", str(root), "rev-parse", "HEAD"],
+                capture_output=True,
+                text=True,
+                timeout=5,
+            ).stdout.strip()
+            or "unknown"
+        )
         dirty = bool(
             subprocess.run(
                 ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                capture_output=True, text=True, timeout=5,
+                capture_output=True,
+                text=True,
+                timeout=5,
             ).stdout.strip()
         )
     except (OSError, subprocess.SubprocessError):
@@ -177,37 +189,61 @@ def train(
     bar = _progress() if progress else None
     if bar:
         bar.start()
-        task = bar.add_task(f"train {cfg.name} seed {cfg.seed}", total=cfg.train.epochs,
-                            completed=resume.start_epoch, status="")
+        task = bar.add_task(
+            f"train {cfg.name} seed {cfg.seed}",
+            total=cfg.train.epochs,
+            completed=resume.start_epoch,
+            status="",
+        )
     try:
         for epoch in range(resume.start_epoch, cfg.train.epochs):
             began = time.perf_counter()
             stage = schedule[epoch]
-            losses = _train_epoch(model, criterion, optimizer, train_batch, cfg, stage, generator, device)
+            losses = _train_epoch(
+                model, criterion, optimizer, train_batch, cfg, stage, generator, device
+            )
             dev = evaluate_batch(member, dev_batch.to(device))
             eligible = stage == schedule[-1]  # a sampling model is chosen among sampling epochs
             score = selection_score(dev, cfg.train.selection)
             is_best = eligible and score < resume.best_score
             if is_best:
                 resume.best_score, resume.best_epoch = score, epoch
-            row = {"epoch": epoch, "stage": stage.name, **losses,
-                   **{f"dev_{k}": v for k, v in dev.items()}, "selection": score,
-                   "best": is_best, "seconds": round(time.perf_counter() - began, 3)}
+            row = {
+                "epoch": epoch,
+                "stage": stage.name,
+                **losses,
+                **{f"dev_{k}": v for k, v in dev.items()},
+                "selection": score,
+                "best": is_best,
+                "seconds": round(time.perf_counter() - began, 3),
+            }
             metrics_log.append(row)
             write_metrics(out_dir, metrics_log)
             save_weights(out_dir / LAST, model, {**meta, "epoch": epoch})
             if is_best:
                 save_weights(out_dir / BEST, model, {**meta, "epoch": epoch})
-            save_state(out_dir / STATE, {
-                "epoch": epoch + 1, "best_score": resume.best_score, "best_epoch": resume.best_epoch,
-                "model": model.state_dict(), "criterion": criterion.state_dict(),
-                "optimizer": optimizer.state_dict(), "torch_rng": torch.get_rng_state(),
-                "generator": generator.get_state(),
-            })
+            save_state(
+                out_dir / STATE,
+                {
+                    "epoch": epoch + 1,
+                    "best_score": resume.best_score,
+                    "best_epoch": resume.best_epoch,
+                    "model": model.state_dict(),
+                    "criterion": criterion.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "generator": generator.get_state(),
+                },
+            )
             if bar:
-                bar.update(task, advance=1, status=(
-                    f"loss {losses['train_loss']:.3f}  dev acc {dev['source_acc']:.3f}  "
-                    f"dev tgt {dev['target_mean']:.2f}  (best epoch {resume.best_epoch})"))
+                bar.update(
+                    task,
+                    advance=1,
+                    status=(
+                        f"loss {losses['train_loss']:.3f}  dev acc {dev['source_acc']:.3f}  "
+                        f"dev tgt {dev['target_mean']:.2f}  (best epoch {resume.best_epoch})"
+                    ),
+                )
     finally:
         if bar:
             bar.stop()
@@ -238,21 +274,30 @@ def _train_epoch(model, criterion, optimizer, data: Batch, cfg: Config, stage, g
     for rows in length_bucketed_batches(data.lengths, cfg.train.batch_size, generator):
         batch = data.index(rows)
         world, target = add_noise(batch.world, batch.target, cfg.train, generator)
-        batch = Batch(batch.words, batch.lengths, world, batch.block_mask, batch.source, target).to(device)
+        batch = Batch(batch.words, batch.lengths, world, batch.block_mask, batch.source, target).to(
+            device
+        )
         out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
         src = source_loss(out, batch.source)
         tgt = criterion(out, batch.target / BLOCK_LENGTH, stage, generator)
         loss = cfg.loss.source_weight * src + tgt["target_loss"]
         if not torch.isfinite(loss):
-            raise TrainingError(f"non-finite loss ({loss.item()}) in stage {stage.name}: lower train.lr or train.clip_norm")
+            raise TrainingError(
+                f"non-finite loss ({loss.item()}) in stage {stage.name}: lower train.lr or train.clip_norm"
+            )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.clipped_parameters(), cfg.train.clip_norm)
         optimizer.step()
-        totals += torch.stack([loss.detach(), src.detach(), tgt["target_distance"]]).cpu() * len(rows)
+        totals += torch.stack([loss.detach(), src.detach(), tgt["target_distance"]]).cpu() * len(
+            rows
+        )
     totals /= len(data)
-    return {"train_loss": totals[0].item(), "train_source_loss": totals[1].item(),
-            "train_target_distance": totals[2].item()}
+    return {
+        "train_loss": totals[0].item(),
+        "train_source_loss": totals[1].item(),
+        "train_target_distance": totals[2].item(),
+    }
 
 
 def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.device) -> Resume:
@@ -260,10 +305,12 @@ def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.devi
     config_path = out_dir / "config.yaml"
     if (out_dir / STATE).exists():
         saved = json.loads((out_dir / "config.json").read_text())
-        if saved != config_to_dict(cfg):
+        if _without_epochs(saved) != _without_epochs(config_to_dict(cfg)):
             raise TrainingError(
                 f"{out_dir} holds a run of a different config; give another --out or delete it"
             )
+        write_text(out_dir / "config.json", json.dumps(config_to_dict(cfg), indent=2))
+        save_config(cfg, config_path)
         state = load_state(out_dir / STATE)
         return Resume(state["epoch"], state["best_score"], state["best_epoch"])
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -274,7 +321,10 @@ def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.devi
     return Resume()
 
 
+def _without_epochs(values: dict[str, Any]) -> dict[str, Any]:
+    """A resumed run may be given more epochs; every other setting must match."""
+    return {**values, "train": {k: v for k, v in values["train"].items() if k != "epochs"}}
+
+
 def default_device() -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
-
-

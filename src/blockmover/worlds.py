@@ -7,7 +7,9 @@ import json
 from pathlib import Path
 
 
-def read_world(world: Path | None = None, scene: Path | None = None, state: int = 0) -> list[list[float]]:
+def read_world(
+    world: Path | None = None, scene: Path | None = None, state: int = 0
+) -> list[list[float]]:
     """`--world FILE` (a list of [x, y, z]) or `--scene FILE --state K`; ValueError if unusable."""
     if (world is None) == (scene is None):
         raise ValueError("give exactly one of --world FILE or --scene FILE")
@@ -27,7 +29,11 @@ def read_world(world: Path | None = None, scene: Path | None = None, state: int 
         raise ValueError(f"{path} is not valid JSON: {e}") from None
     states = first.get("states") if isinstance(first, dict) else None
     if not states:
-        raise ValueError(f"{path} is not a scene file (no 'states'); pass a plain world with --world")
+        raise ValueError(
+            f"{path} is not a scene file (no 'states'); pass a plain world with --world"
+        )
     if not 0 <= state < len(states):
-        raise ValueError(f"{path} has states 0 to {len(states) - 1}; --state {state} is not one of them")
+        raise ValueError(
+            f"{path} has states 0 to {len(states) - 1}; --state {state} is not one of them"
+        )
     return states[state]

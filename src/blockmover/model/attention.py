@@ -123,7 +123,9 @@ class DualAttention(nn.Module):
 
     def forward(self, hidden, word_mask, last, blocks) -> AttentionOutput:
         batch, length, dim = hidden.shape
-        words = torch.tanh(self.context(hidden)).view(batch, length, len(ROLES), dim)  # (B, L, roles, D)
+        words = torch.tanh(self.context(hidden)).view(
+            batch, length, len(ROLES), dim
+        )  # (B, L, roles, D)
         source, source_weights = self._role(blocks, words[:, :, 0], word_mask)
         reference, reference_weights = self._role(blocks, words[:, :, 1], word_mask)
         offset_weight = self.context.weight[2 * dim :]  # the offset role's rows

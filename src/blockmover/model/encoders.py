@@ -25,7 +25,9 @@ class InstructionEncoder(nn.Module):
         self.dropout = nn.Dropout(dropout)
         self.hidden_dim = hidden_dim
 
-    def forward(self, words: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, words: torch.Tensor, lengths: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, L) ids, (B,) lengths -> hidden states H (B, L, D) zero at padding, last h_m (B, D)."""
         embedded = self.dropout(self.embedding(words))  # (B, L, E)
         hidden, _ = self.lstm(embedded)  # (B, L, D)

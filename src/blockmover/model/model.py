@@ -32,7 +32,9 @@ class ModelOutput:
     reference_logits: torch.Tensor  # (B, N)
     offset_mean: torch.Tensor  # (B, 3): mu_o
     block_positions: torch.Tensor  # (B, N, 3): the blocks, the values R takes
-    offset_sentence: torch.Tensor  # (B, D_s): what the offset MLP read (the REINFORCE baseline's input)
+    offset_sentence: (
+        torch.Tensor
+    )  # (B, D_s): what the offset MLP read (the REINFORCE baseline's input)
     source_word_weights: torch.Tensor | None = None  # (B, N, L), dual attention only
     reference_word_weights: torch.Tensor | None = None
 
@@ -62,7 +64,9 @@ class SourceTargetModel(nn.Module):
         super().__init__()
         self.features = cfg.features
         self.board_half_extent = cfg.board_half_extent
-        self.encoder = InstructionEncoder(vocab_size, cfg.embedding_dim, cfg.hidden_dim, cfg.dropout)
+        self.encoder = InstructionEncoder(
+            vocab_size, cfg.embedding_dim, cfg.hidden_dim, cfg.dropout
+        )
         self.block_encoder = BlockEncoder(FEATURE_SETS[cfg.features], cfg.block_dim)
         self.attention = build_attention(
             cfg.attention, cfg.hidden_dim, cfg.block_dim, cfg.cnn_kernel_sizes, cfg.cnn_filters

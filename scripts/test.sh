@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# The test suite on a fresh machine: install, lint, then pytest. Where apt is usable (root on
+# Debian), Debian's chromium is installed so the browser test of the page runs instead of skipping.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+    || echo "chromium could not be installed; the browser test will skip"
+fi
+.venv/bin/ruff check src tests benchmarks
+.venv/bin/python -m pytest -q "$@"

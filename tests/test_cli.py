@@ -1,0 +1,127 @@
+"""The command line end to end on the real data with a tiny model, scored independently."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import statistics
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from blockmover.cli import app
+from toys import TINY
+
+runner = CliRunner()
+TINY_SET = [arg for kv in [*TINY, "train.epochs=2", "train.batch_size=128"] for arg in ("--set", kv)]
+
+
+def _run(*args: str) -> str:
+    result = runner.invoke(app, list(args))
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
+def independent_scores(data_dir, predictions: list[dict]) -> dict[str, float]:
+    """Score predictions from the raw scene file, sharing no code with blockmover."""
+    truth = {}
+    with gzip.open(data_dir / "testset_blank.json.gz", "rt") as handle:
+        for line in handle:
+            scene = json.loads(line)
+            for move in scene["notes"]:
+                before, after = scene["states"][move["start"]], scene["states"][move["finish"]]
+                moved = [math.dist(a, b) for a, b in zip(before, after, strict=True)]
+                source = moved.index(max(moved))
+                for note in range(len(move["notes"])):
+                    truth[(scene["filename"], move["start"], note)] = (before, source, after[source])
+    assert len(truth) == len(predictions) == 720
+    correct, source_err, target_err = [], [], []
+    for p in predictions:
+        before, source, target = truth[(p["scene"], p["start"], p["note"])]
+        correct.append(p["source"] == source)
+        source_err.append(math.dist(before[p["source"]], before[source]) / 0.1524)
+        target_err.append(math.dist(p["target"], target) / 0.1524)
+    return {
+        "source_acc": sum(correct) / len(correct),
+        "source_mean": statistics.mean(source_err),
+        "source_median": statistics.median(source_err),
+        "target_mean": statistics.mean(target_err),
+        "target_median": statistics.median(target_err),
+    }
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory, data_dir):
+    run = tmp_path_factory.mktemp("runs") / "tiny"
+    _run("train", "--config", "full", "--seed", "0", "--out", str(run), "--data-dir", str(data_dir), "--quiet", *TINY_SET)
+    return run
+
+
+def test_train_leaves_a_run_folder(tiny_run):
+    names = {p.name for p in tiny_run.iterdir()}
+    assert {"config.yaml", "metrics.jsonl", "best.safetensors", "last.safetensors", "provenance.json"} <= names
+    rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [0, 1] and any(r["best"] for r in rows)
+    provenance = json.loads((tiny_run / "provenance.json").read_text())
+    assert {"commit", "torch", "blockmover", "data_sha256", "device", "threads"} <= set(provenance)
+
+
+def test_predict_and_evaluate_agree_with_an_independent_scorer(tiny_run, data_dir, tmp_path):
+    preds = tmp_path / "p.jsonl"
+    _run("predict", str(tiny_run), "--split", "test", "--output", str(preds), "--data-dir", str(data_dir))
+    rows = [json.loads(line) for line in preds.read_text().splitlines()]
+    assert {"scene", "start", "note", "source", "target"} <= set(rows[0])
+    expected = independent_scores(data_dir, rows)
+    printed = _run("evaluate", str(tiny_run), "--split", "test", "--data-dir", str(data_dir))
+    metrics = json.loads(printed.strip().splitlines()[-1])
+    for key, value in expected.items():
+        assert metrics[key] == pytest.approx(value, abs=1e-3), key
+
+
+def test_ensemble_of_two_runs(tiny_run, data_dir):
+    printed = _run("evaluate", str(tiny_run), str(tiny_run), "--split", "dev", "--data-dir", str(data_dir))
+    single = _run("evaluate", str(tiny_run), "--split", "dev", "--data-dir", str(data_dir))
+    a, b = (json.loads(s.strip().splitlines()[-1]) for s in (printed, single))
+    assert a["source_acc"] == pytest.approx(b["source_acc"]) and a["target_mean"] == pytest.approx(b["target_mean"])
+
+
+def test_same_seed_same_numbers_and_resume(tmp_path, data_dir, tiny_run):
+    """A run stopped after one epoch and continued ends where an uninterrupted run ends."""
+    run = tmp_path / "resumed"
+    common = ["train", "--out", str(run), "--data-dir", str(data_dir), "--quiet", *TINY_SET]
+    _run(*common[:-1], "train.epochs=1")
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == 1
+    _run(*common)
+    resumed = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    straight = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    for a, b in zip(resumed, straight, strict=True):
+        assert a["dev_source_acc"] == b["dev_source_acc"] and a["dev_target_mean"] == pytest.approx(b["dev_target_mean"], abs=1e-6)
+
+
+def test_predict_one_world_from_stdin(tiny_run, tmp_path):
+    world = tmp_path / "world.json"
+    world.write_text(json.dumps([[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.3], [-0.4, 0.0762, 0.2]]))
+    result = runner.invoke(app, ["predict", str(tiny_run), "--world", str(world), "--instruction", "-"],
+                           input="move the left block right\nput it on the stack\n")
+    assert result.exit_code == 0, result.output
+    lines = [json.loads(line) for line in result.stdout.strip().splitlines()]
+    assert len(lines) == 2 and all(len(r["source_probs"]) == 3 and len(r["target"]) == 3 for r in lines)
+
+
+def test_clear_errors(tmp_path, data_dir):
+    bad_key = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), "--set", "train.epoch=3"])
+    assert bad_key.exit_code == 2 and "train.epochs" in bad_key.output  # lists the valid keys
+    no_config = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), "--config", "nope"])
+    assert no_config.exit_code == 2 and "full" in no_config.output
+    no_data = runner.invoke(app, ["evaluate", str(tmp_path), "--data-dir", str(tmp_path)])
+    assert no_data.exit_code == 2 and "Traceback" not in no_data.output
+    missing = runner.invoke(app, ["train", "--out", str(tmp_path / "y"), "--data-dir", str(tmp_path / "none"), *TINY_SET])
+    assert missing.exit_code == 2 and "trainset_blank.json.gz" in missing.output
+
+
+def test_console_script_help():
+    result = subprocess.run([sys.executable, "-m", "blockmover.cli", "--help"], capture_output=True, text=True)
+    assert result.returncode == 0 and "train" in result.stdout and "evaluate" in result.stdout

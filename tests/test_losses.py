@@ -1,0 +1,98 @@
+"""Losses against hand-computed values; the annealing schedule; REINFORCE vs the exact gradient."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from blockmover.config import LossConfig
+from blockmover.losses import (
+    annealing_schedule,
+    expectation_loss,
+    reinforce_gradient_estimate,
+    source_loss,
+)
+from blockmover.model.model import ModelOutput
+
+
+def _output(reference_logits, offset_mean, positions, source_logits=None):
+    return ModelOutput(
+        source_logits=source_logits
+        if source_logits is not None
+        else torch.zeros_like(reference_logits),
+        reference_logits=reference_logits,
+        offset_mean=offset_mean,
+        block_positions=positions,
+        offset_sentence=torch.zeros(len(offset_mean), 1),
+    )
+
+
+def test_expectation_loss_hand_computed():
+    positions = torch.tensor([[[0.0, 0, 0], [2.0, 0, 0]]])
+    out = _output(torch.zeros(1, 2), torch.tensor([[0.0, 1.0, 0.0]]), positions)  # E[R] = (1, 0, 0)
+    target = torch.tensor([[1.0, 1.0, 2.0]])
+    assert expectation_loss(out, target).item() == pytest.approx(4.0)
+
+
+def test_source_loss_hand_computed():
+    logits = torch.log(torch.tensor([[0.25, 0.75]]))
+    out = _output(torch.zeros(1, 2), torch.zeros(1, 3), torch.zeros(1, 2, 3), logits)
+    assert source_loss(out, torch.tensor([1])).item() == pytest.approx(
+        -torch.log(torch.tensor(0.75)).item()
+    )
+
+
+def test_annealing_schedule_stages():
+    cfg = LossConfig(
+        target="sampling", anneal=True, anneal_expectation_epochs=3, anneal_stage_epochs=2
+    )
+    stages = [s.samples for s in annealing_schedule(cfg, 30)]
+    assert stages[:3] == [0, 0, 0]  # expectation first
+    assert stages[3:23] == [n for n in [20, 15, 10, 8, 6, 5, 4, 3, 2, 1] for _ in range(2)]
+    assert stages[23:] == [1] * 7  # then the one-sample sampling loss
+    assert [
+        s.samples for s in annealing_schedule(LossConfig(target="sampling", anneal=False), 4)
+    ] == [1] * 4
+    assert [s.samples for s in annealing_schedule(LossConfig(), 4)] == [0] * 4
+    assert (
+        annealing_schedule(cfg, 30)[0].name == "expectation"
+        and annealing_schedule(cfg, 30)[5].name == "sampling-N20"
+    )
+
+
+@pytest.mark.parametrize("samples", [1, 3])
+def test_reinforce_converges_to_the_exact_gradient(samples):
+    """grad E||t - mean of N (r + o)|| by REINFORCE approaches the exact gradient as K grows.
+
+    The exact gradient: enumerate every tuple of N reference blocks (2 blocks, so 2^N tuples), and
+    integrate the Gaussian offsets with the reparameterised gradient over a large fixed sample.
+    """
+    torch.manual_seed(0)
+    positions = torch.tensor([[[0.0, 0, 0], [3.0, 1.0, 0]]])
+    target = torch.tensor([[1.0, 0.0, 2.0]])
+    sigma = 0.7
+    logits = torch.tensor([[0.3, -0.2]], requires_grad=True)
+    mean = torch.tensor([[0.5, 0.0, 0.5]], requires_grad=True)
+
+    # Exact (up to a 400k-sample pathwise integral over the offsets).
+    probs = torch.softmax(logits, -1)[0]
+    tuples = torch.cartesian_prod(*[torch.arange(2)] * samples).view(-1, samples)  # (2^N, N)
+    noise = torch.randn(400_000, samples, 3, generator=torch.Generator().manual_seed(1))
+    exact = 0.0
+    for picks in tuples:
+        p = probs[picks].prod()
+        predicted = positions[0, picks].mean(0) + mean[0] + sigma * noise.mean(1)  # (S, 3)
+        exact = exact + p * torch.linalg.vector_norm(target[0] - predicted, dim=-1).mean()
+    exact_grad = torch.autograd.grad(exact, [logits, mean])
+    exact_grad = torch.cat([g.flatten() for g in exact_grad])
+
+    errors = []
+    for groups in (100, 10_000, 400_000):
+        out = _output(logits, mean, positions)
+        surrogate = reinforce_gradient_estimate(
+            out, target, groups, samples, sigma, torch.Generator().manual_seed(2)
+        )
+        grad = torch.cat([g.flatten() for g in torch.autograd.grad(surrogate, [logits, mean])])
+        errors.append((grad - exact_grad).norm().item())
+    assert errors[2] < errors[0]
+    assert errors[2] < 0.05 * exact_grad.norm().item() + 0.01

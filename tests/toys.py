@@ -1,0 +1,45 @@
+"""Tiny configs and synthetic worlds for fast tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from blockmover.config import Config, load_config
+from blockmover.data import Vocab, collate
+
+TINY = [
+    "model.embedding_dim=16",
+    "model.hidden_dim=16",
+    "model.block_dim=8",
+    "model.cnn_filters=4",
+    "model.offset_hidden=8",
+]
+
+
+def tiny_config(name: str = "full", extra: list[str] | None = None) -> Config:
+    """A shipped config shrunk so that a test trains in a second."""
+    return load_config(name, [*TINY, *(extra or [])])
+
+
+SENTENCES = [
+    "move the left block to the right",
+    "put the top block on the stack",
+    "take the block at the bottom and move it up",
+    "the rightmost block goes left",
+]
+
+
+def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0):
+    """A random batch of worlds (metres, on the table) with toy sentences."""
+    rng = np.random.default_rng(seed)
+    vocab = Vocab.build(SENTENCES)
+    worlds = [
+        np.c_[
+            rng.uniform(-0.8, 0.8, blocks), np.full(blocks, 0.0762), rng.uniform(-0.8, 0.8, blocks)
+        ]
+        for _ in range(size)
+    ]
+    texts = [SENTENCES[i % len(SENTENCES)] for i in range(size)]
+    sources = [int(i % blocks) for i in range(size)]
+    targets = [w[(s + 1) % blocks] + [0.1524, 0, 0] for w, s in zip(worlds, sources, strict=True)]
+    return vocab, collate(worlds, [vocab.encode(t) for t in texts], sources, targets)
