@@ -16,7 +16,9 @@ from blockmover.cli import app
 from toys import TINY
 
 runner = CliRunner()
-TINY_SET = [arg for kv in [*TINY, "train.epochs=2", "train.batch_size=128"] for arg in ("--set", kv)]
+TINY_SET = [
+    arg for kv in [*TINY, "train.epochs=2", "train.batch_size=128"] for arg in ("--set", kv)
+]
 
 
 def _run(*args: str) -> str:
@@ -36,7 +38,11 @@ def independent_scores(data_dir, predictions: list[dict]) -> dict[str, float]:
                 moved = [math.dist(a, b) for a, b in zip(before, after, strict=True)]
                 source = moved.index(max(moved))
                 for note in range(len(move["notes"])):
-                    truth[(scene["filename"], move["start"], note)] = (before, source, after[source])
+                    truth[(scene["filename"], move["start"], note)] = (
+                        before,
+                        source,
+                        after[source],
+                    )
     assert len(truth) == len(predictions) == 720
     correct, source_err, target_err = [], [], []
     for p in predictions:
@@ -56,13 +62,31 @@ def independent_scores(data_dir, predictions: list[dict]) -> dict[str, float]:
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory, data_dir):
     run = tmp_path_factory.mktemp("runs") / "tiny"
-    _run("train", "--config", "full", "--seed", "0", "--out", str(run), "--data-dir", str(data_dir), "--quiet", *TINY_SET)
+    _run(
+        "train",
+        "--config",
+        "full",
+        "--seed",
+        "0",
+        "--out",
+        str(run),
+        "--data-dir",
+        str(data_dir),
+        "--quiet",
+        *TINY_SET,
+    )
     return run
 
 
 def test_train_leaves_a_run_folder(tiny_run):
     names = {p.name for p in tiny_run.iterdir()}
-    assert {"config.yaml", "metrics.jsonl", "best.safetensors", "last.safetensors", "provenance.json"} <= names
+    assert {
+        "config.yaml",
+        "metrics.jsonl",
+        "best.safetensors",
+        "last.safetensors",
+        "provenance.json",
+    } <= names
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [0, 1] and any(r["best"] for r in rows)
     provenance = json.loads((tiny_run / "provenance.json").read_text())
@@ -71,7 +95,16 @@ def test_train_leaves_a_run_folder(tiny_run):
 
 def test_predict_and_evaluate_agree_with_an_independent_scorer(tiny_run, data_dir, tmp_path):
     preds = tmp_path / "p.jsonl"
-    _run("predict", str(tiny_run), "--split", "test", "--output", str(preds), "--data-dir", str(data_dir))
+    _run(
+        "predict",
+        str(tiny_run),
+        "--split",
+        "test",
+        "--output",
+        str(preds),
+        "--data-dir",
+        str(data_dir),
+    )
     rows = [json.loads(line) for line in preds.read_text().splitlines()]
     assert {"scene", "start", "note", "source", "target"} <= set(rows[0])
     expected = independent_scores(data_dir, rows)
@@ -82,33 +115,44 @@ def test_predict_and_evaluate_agree_with_an_independent_scorer(tiny_run, data_di
 
 
 def test_ensemble_of_two_runs(tiny_run, data_dir):
-    printed = _run("evaluate", str(tiny_run), str(tiny_run), "--split", "dev", "--data-dir", str(data_dir))
+    printed = _run(
+        "evaluate", str(tiny_run), str(tiny_run), "--split", "dev", "--data-dir", str(data_dir)
+    )
     single = _run("evaluate", str(tiny_run), "--split", "dev", "--data-dir", str(data_dir))
     a, b = (json.loads(s.strip().splitlines()[-1]) for s in (printed, single))
-    assert a["source_acc"] == pytest.approx(b["source_acc"]) and a["target_mean"] == pytest.approx(b["target_mean"])
+    assert a["source_acc"] == pytest.approx(b["source_acc"]) and a["target_mean"] == pytest.approx(
+        b["target_mean"]
+    )
 
 
 def test_same_seed_same_numbers_and_resume(tmp_path, data_dir, tiny_run):
     """A run stopped after one epoch and continued ends where an uninterrupted run ends."""
     run = tmp_path / "resumed"
     common = ["train", "--out", str(run), "--data-dir", str(data_dir), "--quiet", *TINY_SET]
-    _run(*common[:-1], "train.epochs=1")
+    _run(*common, "--set", "train.epochs=1")  # the later --set wins
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 1
     _run(*common)
     resumed = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     straight = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     for a, b in zip(resumed, straight, strict=True):
-        assert a["dev_source_acc"] == b["dev_source_acc"] and a["dev_target_mean"] == pytest.approx(b["dev_target_mean"], abs=1e-6)
+        assert a["dev_source_acc"] == b["dev_source_acc"] and a["dev_target_mean"] == pytest.approx(
+            b["dev_target_mean"], abs=1e-6
+        )
 
 
 def test_predict_one_world_from_stdin(tiny_run, tmp_path):
     world = tmp_path / "world.json"
     world.write_text(json.dumps([[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.3], [-0.4, 0.0762, 0.2]]))
-    result = runner.invoke(app, ["predict", str(tiny_run), "--world", str(world), "--instruction", "-"],
-                           input="move the left block right\nput it on the stack\n")
+    result = runner.invoke(
+        app,
+        ["predict", str(tiny_run), "--world", str(world), "--instruction", "-"],
+        input="move the left block right\nput it on the stack\n",
+    )
     assert result.exit_code == 0, result.output
     lines = [json.loads(line) for line in result.stdout.strip().splitlines()]
-    assert len(lines) == 2 and all(len(r["source_probs"]) == 3 and len(r["target"]) == 3 for r in lines)
+    assert len(lines) == 2 and all(
+        len(r["source_probs"]) == 3 and len(r["target"]) == 3 for r in lines
+    )
 
 
 def test_clear_errors(tmp_path, data_dir):
@@ -118,10 +162,15 @@ def test_clear_errors(tmp_path, data_dir):
     assert no_config.exit_code == 2 and "full" in no_config.output
     no_data = runner.invoke(app, ["evaluate", str(tmp_path), "--data-dir", str(tmp_path)])
     assert no_data.exit_code == 2 and "Traceback" not in no_data.output
-    missing = runner.invoke(app, ["train", "--out", str(tmp_path / "y"), "--data-dir", str(tmp_path / "none"), *TINY_SET])
+    missing = runner.invoke(
+        app,
+        ["train", "--out", str(tmp_path / "y"), "--data-dir", str(tmp_path / "none"), *TINY_SET],
+    )
     assert missing.exit_code == 2 and "trainset_blank.json.gz" in missing.output
 
 
 def test_console_script_help():
-    result = subprocess.run([sys.executable, "-m", "blockmover.cli", "--help"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "blockmover.cli", "--help"], capture_output=True, text=True
+    )
     assert result.returncode == 0 and "train" in result.stdout and "evaluate" in result.stdout

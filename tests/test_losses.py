@@ -56,7 +56,7 @@ def test_annealing_schedule_stages():
     assert [s.samples for s in annealing_schedule(LossConfig(), 4)] == [0] * 4
     assert (
         annealing_schedule(cfg, 30)[0].name == "expectation"
-        and annealing_schedule(cfg, 30)[5].name == "sampling-N20"
+        and annealing_schedule(cfg, 30)[3].name == "sampling-N20"
     )
 
 

@@ -32,14 +32,16 @@ SENTENCES = [
 def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0):
     """A random batch of worlds (metres, on the table) with toy sentences."""
     rng = np.random.default_rng(seed)
-    vocab = Vocab.build(SENTENCES)
     worlds = [
         np.c_[
             rng.uniform(-0.8, 0.8, blocks), np.full(blocks, 0.0762), rng.uniform(-0.8, 0.8, blocks)
         ]
         for _ in range(size)
     ]
-    texts = [SENTENCES[i % len(SENTENCES)] for i in range(size)]
+    texts = [
+        f"{SENTENCES[i % len(SENTENCES)]} {i}" for i in range(size)
+    ]  # one word tells them apart
+    vocab = Vocab.build(texts)
     sources = [int(i % blocks) for i in range(size)]
     targets = [w[(s + 1) % blocks] + [0.1524, 0, 0] for w, s in zip(worlds, sources, strict=True)]
     return vocab, collate(worlds, [vocab.encode(t) for t in texts], sources, targets)
