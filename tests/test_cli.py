@@ -10,10 +10,10 @@ import subprocess
 import sys
 
 import pytest
+from toys import TINY
 from typer.testing import CliRunner
 
 from blockmover.cli import app
-from toys import TINY
 
 runner = CliRunner()
 TINY_SET = [

@@ -29,9 +29,8 @@ class ModelConfig:
     kind: str = "source-target"  # registry key: source-target | bisk-ffn | bisk-rnn
     attention: str = "cnn"  # cnn | last-hidden | dual  (section "Bilinear Attention Modules")
     features: str = "all"  # all (coords + 4 corners + 4 edges + stack) | position (coords only)
-    joint: bool = (
-        True  # share embeddings, LSTM, block encoder, bilinear matrices (section "Joint Training")
-    )
+    # Share embeddings, LSTM, block encoder and bilinear matrices (section "Joint Training").
+    joint: bool = True
     embedding_dim: int = 256  # paper: 256
     hidden_dim: int = 256  # paper: LSTM 256
     block_dim: int = 64  # paper: block embedding 64
@@ -39,9 +38,8 @@ class ModelConfig:
     cnn_filters: int = 100  # ours, per kernel size (Kim 2014's)
     offset_hidden: int = 128  # ours: width of the offset MLP W_1
     dropout: float = 0.2  # paper: before and after the LSTM
-    board_half_extent: float = (
-        1.0  # ours: metres from the centre to an edge, for corner/edge features
-    )
+    board_half_extent: float = 1.0  # ours: metres, centre to edge, for corner/edge features
+    feature_scale: float = 1.0  # ours: block features are metres times this
 
 
 @dataclass
@@ -70,9 +68,7 @@ class TrainConfig:
     local_noise: float = 0.1  # paper: block lengths, 2D (x, z), each block independently
     global_noise: float = 1.0  # paper: block lengths, 2D (x, z) shift
     global_noise_on: str = "target"  # target | world | none  (see README "Deviations")
-    selection: str = (
-        "combined"  # dev metric that picks the epoch: combined | source_acc | target_mean
-    )
+    selection: str = "combined"  # dev metric picking the epoch: combined | source_acc | target_mean
     threads: int = 0  # 0: torch's default (all cores)
 
 

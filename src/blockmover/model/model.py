@@ -64,6 +64,7 @@ class SourceTargetModel(nn.Module):
         super().__init__()
         self.features = cfg.features
         self.board_half_extent = cfg.board_half_extent
+        self.feature_scale = cfg.feature_scale
         self.encoder = InstructionEncoder(
             vocab_size, cfg.embedding_dim, cfg.hidden_dim, cfg.dropout
         )
@@ -86,6 +87,7 @@ class SourceTargetModel(nn.Module):
         word_mask = words != 0  # (B, L)
         hidden, last = self.encoder(words, lengths)  # (B, L, D), (B, D)
         feats = block_features(world, block_mask, self.features, self.board_half_extent)
+        feats = feats * self.feature_scale  # (B, N, F)
         blocks = self.block_encoder(feats)  # (B, N, C)
         attended = self.attention(hidden, word_mask, last, blocks)
         return ModelOutput(
