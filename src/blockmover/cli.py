@@ -37,11 +37,11 @@ DataDir = Annotated[
     typer.Option(
         "--data-dir",
         help="Folder with the Bisk 2016 *.json.gz files "
-        "[default: $BLOCKMOVER_DATA, else a per-user cache filled by a verified download]",
+        "(default: $BLOCKMOVER_DATA, else a per-user cache filled by a verified download)",
     ),
 ]
 Device = Annotated[
-    str | None, typer.Option("--device", help="cpu or cuda [default: cuda if available]")
+    str | None, typer.Option("--device", help="cpu or cuda (default: cuda if available)")
 ]
 Split = Annotated[str, typer.Option("--split", help="train, dev or test")]
 RunDirs = Annotated[list[Path], typer.Argument(help="Run folder(s); several mean their ensemble.")]
@@ -219,16 +219,32 @@ def evaluate(
         Path | None,
         typer.Option("--errors", help="Also write per-example predictions and errors (JSONL)."),
     ] = None,
+    bootstrap: Annotated[
+        int | None,
+        typer.Option(
+            "--bootstrap",
+            help="Also a 95% interval of source acc and target mean from N resamples of the "
+            "split's moves (the 9 instructions of a move go together).",
+        ),
+    ] = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
     """Score run(s) on a split: a table, then one JSON line of the paper's five metrics."""
     from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
 
+    if bootstrap is not None and bootstrap < 1:
+        raise ValueError("--bootstrap takes a number of resamples, at least 1")
     members = load_runs(run_dirs, _device(device))
     result = evaluate_members(members, split, data_dir)
     if errors:
         write_jsonl(errors, prediction_rows(result))
+    intervals = {}
+    if bootstrap:
+        from blockmover.reproduce import bootstrap_moves
+
+        moves = [(ex.scene, ex.start) for ex in result.examples]
+        intervals = bootstrap_moves(result.errors, moves, resamples=bootstrap)
     m = result.metrics
     label = str(run_dirs[0]) if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
     table = Table(
@@ -246,11 +262,82 @@ def evaluate(
     if paper:
         table.add_row(f"paper ({name})", *_cells(paper), style="dim")
     out.print(table)
+    if intervals:
+        acc, tgt = intervals["source_acc"], intervals["target_mean"]
+        out.print(
+            f"95% bootstrap interval over {len(set(moves))} moves ({bootstrap} resamples): "
+            f"source acc {100 * acc[0]:.1f}-{100 * acc[1]:.1f}%, "
+            f"target mean {tgt[0]:.2f}-{tgt[1]:.2f}",
+            highlight=False,
+        )
+    ci = {f"{k}_ci95": list(v) for k, v in intervals.items()}
     typer.echo(
         json.dumps(
-            {**m, "split": split, "n": len(result.examples), "runs": [str(d) for d in run_dirs]}
+            {
+                **m,
+                **ci,
+                "split": split,
+                "n": len(result.examples),
+                "runs": [str(d) for d in run_dirs],
+            }
         )
     )
+
+
+@app.command("reproduce")
+@_user_errors
+def reproduce_command(
+    seeds: Annotated[int, typer.Option("--seeds", help="Seeds 0..N-1 of every config.")] = 8,
+    out_dir: Annotated[
+        Path, typer.Option("--out", help="Folder for table1.md, table2.md, results.json.")
+    ] = Path("results"),
+    runs_dir: Annotated[
+        Path, typer.Option("--runs", help="Folder of the run folders ({config}-{seed}).")
+    ] = Path("runs"),
+    jobs: Annotated[
+        int | None,
+        typer.Option("--jobs", help="Training processes at once (default: the CPU cores)."),
+    ] = None,
+    configs: Annotated[
+        str | None,
+        typer.Option("--configs", help="Comma list restricting the configs, e.g. full,sampling."),
+    ] = None,
+    data_dir: DataDir = None,
+    device: Device = None,
+) -> None:
+    """Reproduce the paper's Tables 1 (dev) and 2 (test): train, score, tabulate.
+
+    Trains every table config (full, sampling, dual, last-hidden,
+    position-only, non-joint, sampling-vanilla; bisk-ffn and bisk-rnn when
+    shipped) for seeds 0..N-1 into RUNS/CONFIG-SEED, one CPU thread per run,
+    --jobs runs at once. Finished runs are reused and unfinished ones resume:
+    stopped with Ctrl-C and run again, it loses only the epochs in progress.
+    Then writes OUT/table1.md, table2.md and results.json from the run
+    folders: mean ± std over seeds, the ensembles, the paper's numbers and
+    95% bootstrap intervals over moves.
+
+    Time: a run takes a few minutes on one core (about 5 on a busy 2-core
+    machine), so --seeds 8 (72 runs) takes about 2-3 hours on 2 cores, less
+    with more. With every run trained it only scores them (about a minute).
+    """
+    from blockmover.reproduce import reproduce
+
+    chosen = [c.strip() for c in configs.split(",") if c.strip()] if configs else None
+    report = reproduce(
+        seeds=seeds,
+        out=out_dir,
+        runs=runs_dir,
+        jobs=jobs,
+        data_dir=data_dir,
+        configs=chosen,
+        device=_device(device),
+        console=err,
+    )
+    if report.failed:
+        for name, why in report.failed.items():
+            err.print(f"[bold red]failed:[/] {name}: {why}", highlight=False, soft_wrap=True)
+        err.print("the tables leave the failed runs out; fix them and run the same command again")
+        raise typer.Exit(1)
 
 
 @app.command()

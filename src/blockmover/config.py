@@ -39,7 +39,9 @@ class ModelConfig:
     offset_hidden: int = 128  # ours: width of the offset MLP W_1
     dropout: float = 0.2  # paper: before and after the LSTM
     board_half_extent: float = 1.0  # ours: metres, centre to edge, for corner/edge features
-    feature_scale: float = 1.0  # ours: block features are metres times this
+    feature_scale: float = 4.0  # ours (dev): block features are metres times this
+    # bisk-ffn only: one-hot word positions read (Bisk 2016's 80-id input); longer ones are cut.
+    max_words: int = 80
 
 
 @dataclass
@@ -49,18 +51,20 @@ class LossConfig:
     target: str = "expectation"  # expectation | sampling
     anneal: bool = True  # sampling only: expectation -> N-sample averages -> one sample
     anneal_samples: list[int] = field(default_factory=lambda: [20, 15, 10, 8, 6, 5, 4, 3, 2, 1])
-    anneal_expectation_epochs: int = 6  # ours: epochs of expectation loss before sampling
-    anneal_stage_epochs: int = 2  # ours: epochs per N stage
+    anneal_expectation_epochs: int = 8  # ours: epochs of expectation loss before sampling
+    anneal_stage_epochs: int = 1  # ours: epochs per N stage
     samples: int = 8  # ours: K (reference, offset) sample pairs per instruction for REINFORCE
     offset_std: float = 1.0  # ours: sigma of the offset Gaussian, block lengths
-    source_weight: float = 1.0  # joint loss = source_weight * L_src + L_tgt
+    source_weight: float = 5.0  # ours (dev): joint loss = source_weight * L_src + L_tgt
+    # nll: -log P(S = gold) (the paper) | position: squared error of a predicted source position
+    source: str = "nll"
 
 
 @dataclass
 class TrainConfig:
     """Section "Training Details": Adam 1e-3, clipping on the LSTM, weight decay, noise."""
 
-    epochs: int = 30  # ours
+    epochs: int = 20  # ours (dev: the best epochs fall between 8 and 20)
     batch_size: int = 32  # ours
     lr: float = 1e-3  # paper
     weight_decay: float = 1e-6  # ours (paper: "weight decay for all trainable variables")
@@ -68,7 +72,8 @@ class TrainConfig:
     local_noise: float = 0.1  # paper: block lengths, 2D (x, z), each block independently
     global_noise: float = 1.0  # paper: block lengths, 2D (x, z) shift
     global_noise_on: str = "target"  # target | world | none  (see README "Deviations")
-    selection: str = "combined"  # dev metric picking the epoch: combined | source_acc | target_mean
+    # Dev score picking the epoch: combined | source_acc | target_mean | dev_loss (the objective)
+    selection: str = "combined"
     threads: int = 0  # 0: torch's default (all cores)
 
 

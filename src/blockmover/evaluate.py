@@ -37,11 +37,16 @@ class SplitResult:
     metrics: dict[str, float]
 
 
-def evaluate_members(members: list[TrainedModel], split: str, data_dir=None) -> SplitResult:
-    """Predict a whole split with one model or an ensemble and score it."""
+def evaluate_members(
+    members: list[TrainedModel], split: str, data_dir=None, combine: str = "mean"
+) -> SplitResult:
+    """Predict a whole split with one model or an ensemble and score it.
+
+    `combine` is how an ensemble joins its members' targets (`predict.predict`).
+    """
     examples = load_split(split, data_dir)
     batch = make_batch(examples, members[0].vocab)
-    prediction = predict(members, batch)
+    prediction = predict(members, batch, combine=combine)
     errors = example_errors(
         np.stack([ex.world for ex in examples]),
         np.array([ex.source for ex in examples]),

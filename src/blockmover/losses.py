@@ -1,6 +1,8 @@
 """Losses (sections "Source Block Selection" and "Inference: Sampling vs Expectation").
 
-- L_src = -log P(S = gold | I).
+- L_src = -log P(S = gold | I) (`loss.source: nll`), or, for the Bisk et al. (2016) baselines,
+  the squared error between a regressed source position and the gold source block's
+  (`loss.source: position`).
 - L_exp = ||t_gt - (E[R] + E[O])||^2, in block lengths.
 - L_N (annealing) and L_smp = L_1: sample N (reference, offset) pairs, predict their average,
   and take the Euclidean distance to t_gt. It is minimised by REINFORCE over K groups of N pairs
@@ -16,6 +18,7 @@ sigma are config values chosen on dev.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -53,6 +56,29 @@ def annealing_schedule(cfg: LossConfig, epochs: int) -> list[Stage]:
 def source_loss(output: ModelOutput, source: torch.Tensor) -> torch.Tensor:
     """Cross-entropy against the one-hot gold source, mean over the batch."""
     return F.cross_entropy(output.source_logits, source)
+
+
+def source_position_loss(output: ModelOutput, source: torch.Tensor) -> torch.Tensor:
+    """Squared distance between the predicted source position (B, 3) and the gold source block,
+    in block lengths, mean over the batch (Bisk et al. 2016's end-to-end models regress positions)."""
+    if output.source_position is None:
+        raise ValueError("loss.source: position needs a model that predicts a source position")
+    rows = torch.arange(len(source), device=source.device)
+    gold = output.block_positions[rows, source]  # (B, 3)
+    return ((gold - output.source_position) ** 2).sum(-1).mean()
+
+
+SOURCE_LOSSES: dict[str, Callable[[ModelOutput, torch.Tensor], torch.Tensor]] = {
+    "nll": source_loss,
+    "position": source_position_loss,
+}
+
+
+def build_source_loss(name: str) -> Callable[[ModelOutput, torch.Tensor], torch.Tensor]:
+    """The source loss `loss.source` names: (output, gold source (B,)) -> scalar."""
+    if name not in SOURCE_LOSSES:
+        raise ValueError(f"loss.source must be one of {', '.join(SOURCE_LOSSES)}, not '{name}'")
+    return SOURCE_LOSSES[name]
 
 
 def expectation_loss(output: ModelOutput, target: torch.Tensor) -> torch.Tensor:
@@ -99,10 +125,15 @@ class TargetCriterion(nn.Module):
         stage: Stage,
         generator: torch.Generator,
     ) -> dict[str, torch.Tensor]:
-        """Named losses; `target_loss` is what is optimised, `target_distance` what is reported."""
+        """Named losses; `target_loss` is what is optimised, `target_distance` what is reported,
+        `target_objective` the value of the objective (L_exp, or L_N estimated by the samples)."""
         if stage.samples == 0:
             loss = expectation_loss(output, target)
-            return {"target_loss": loss, "target_distance": loss.detach().sqrt()}
+            return {
+                "target_loss": loss,
+                "target_distance": loss.detach().sqrt(),
+                "target_objective": loss.detach(),
+            }
         predicted, log_prob = sample_targets(
             output, self.cfg.samples, stage.samples, self.cfg.offset_std, generator
         )
@@ -114,6 +145,7 @@ class TargetCriterion(nn.Module):
         return {
             "target_loss": reinforce + baseline_loss,
             "target_distance": distance.mean().detach(),
+            "target_objective": distance.mean().detach(),
             "baseline_loss": baseline_loss.detach(),
         }
 

@@ -6,7 +6,8 @@ r* + mu_o. The source is argmax P(S).
 
 Ensembles (section "Final Test Results", 8-model ensembles): source probabilities and reference
 probabilities are averaged over members; the target is the mean of the members' targets (chosen
-on dev against the alternative of re-deriving it from the averaged distributions; README).
+on dev against the alternative of re-deriving it from the averaged distributions; README), or
+their elementwise median (`combine="median"`); `blockmover reproduce` picks between the two on dev.
 """
 
 from __future__ import annotations
@@ -103,10 +104,22 @@ def _per_block(weights: torch.Tensor, chosen: torch.Tensor) -> np.ndarray:
     return weights[torch.arange(len(chosen)), chosen].cpu().numpy()  # (B, L)
 
 
-def predict(members: list[TrainedModel], batch: Batch, chunk: int = 1024) -> Prediction:
-    """Predictions of one model or the mean ensemble of several, over a whole batch."""
+COMBINES = ("mean", "median")
+
+
+def predict(
+    members: list[TrainedModel], batch: Batch, chunk: int = 1024, combine: str = "mean"
+) -> Prediction:
+    """Predictions of one model or the ensemble of several, over a whole batch.
+
+    Probabilities and offsets are averaged over members; the target is the members' mean, or with
+    `combine="median"` their elementwise median (the mean of the two middle values for an even
+    number of members).
+    """
     if not members:
         raise RunError("no run folder given")
+    if combine not in COMBINES:
+        raise ValueError(f"combine must be one of {', '.join(COMBINES)}, not '{combine}'")
     device = next(members[0].model.parameters()).device
     parts = []
     for start in range(0, len(batch), chunk):
@@ -114,6 +127,8 @@ def predict(members: list[TrainedModel], batch: Batch, chunk: int = 1024) -> Pre
         sub = batch.index(rows).to(device)
         outs = [run_model(m, sub) for m in members]
         mean = {k: torch.stack([o[k] for o in outs]).mean(0) for k in outs[0] if "word" not in k}
+        if combine == "median":
+            mean["target"] = torch.stack([o["target"] for o in outs]).quantile(0.5, dim=0)
         source, reference = mean["source_probs"].argmax(-1), mean["reference_probs"].argmax(-1)
         words = {}
         if "source_word_weights" in outs[0]:

@@ -1,10 +1,11 @@
 """Training: `train(cfg, out_dir)` -> a run folder (section "Training Details").
 
 Adam (lr 1e-3) with weight decay on every parameter; gradient clipping on the LSTM parameters;
-training-set noise; joint loss L_src + L_tgt. After every epoch the model is scored on dev, and
-the epoch with the best dev selection score is kept as `best.safetensors` (the test split is
-never read here). Each epoch ends by saving weights, optimizer and random state, so a run killed
-at any point resumes from its last finished epoch with the same numbers.
+training-set noise; joint loss L_src + L_tgt. After every epoch the model is scored on dev (the
+paper's metrics and `dev_loss`, the training objective there), and the epoch with the best dev
+selection score is kept as `best.safetensors` (the test split is never read here). Each epoch
+ends by saving weights, optimizer and random state, so a run killed at any point resumes from
+its last finished epoch with the same numbers.
 
 Noise (README "Deviations and choices"): the local noise, N(0, 0.1 block) in x and z, moves
 every block independently. The global noise, N(0, 1.0 block) in x and z, is one shift per
@@ -42,7 +43,7 @@ from blockmover.config import Config, TrainConfig, config_to_dict, save_config
 from blockmover.data import SPLIT_FILES, Batch, Vocab, load_split, make_batch
 from blockmover.download import DATA_FILES
 from blockmover.features import BLOCK_LENGTH
-from blockmover.losses import TargetCriterion, annealing_schedule, source_loss
+from blockmover.losses import TargetCriterion, annealing_schedule, build_source_loss
 from blockmover.metrics import compute_metrics
 from blockmover.model import build_model
 from blockmover.predict import TrainedModel, predict
@@ -73,7 +74,10 @@ def add_noise(
 
 def selection_score(metrics: dict[str, float], selection: str) -> float:
     """Lower is better. `combined` trades 1 point of source accuracy for 0.05 block of target mean
-    (the paper's run-to-run spread of each)."""
+    (the paper's run-to-run spread of each). `dev_loss` is the training objective on dev (the
+    Bisk et al. 2016 baselines' selection)."""
+    if selection == "dev_loss":
+        return metrics["loss"]
     if selection == "source_acc":
         return -metrics["source_acc"]
     if selection == "target_mean":
@@ -81,7 +85,7 @@ def selection_score(metrics: dict[str, float], selection: str) -> float:
     if selection == "combined":
         return metrics["target_mean"] + 5.0 * (1.0 - metrics["source_acc"])
     raise ValueError(
-        f"train.selection must be combined, source_acc or target_mean, not '{selection}'"
+        f"train.selection must be combined, source_acc, target_mean or dev_loss, not '{selection}'"
     )
 
 
@@ -92,6 +96,21 @@ def evaluate_batch(member: TrainedModel, batch: Batch) -> dict[str, float]:
     return compute_metrics(
         batch.world.numpy(), batch.source.numpy(), pred.source, batch.target.numpy(), pred.target
     )
+
+
+@torch.no_grad()
+def dev_loss(model, criterion, batch: Batch, cfg: Config, stage) -> float:
+    """The training objective, source_weight * L_src + L_tgt, on a whole split: eval mode, no noise.
+
+    A sampling stage estimates L_N with its own generator (seeded by the run's seed), so scoring
+    dev neither draws from the training random stream nor differs between epochs by chance.
+    """
+    model.eval()
+    out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
+    src = build_source_loss(cfg.loss.source)(out, batch.source)
+    generator = torch.Generator(device=batch.words.device).manual_seed(cfg.seed)
+    tgt = criterion(out, batch.target / BLOCK_LENGTH, stage, generator)
+    return (cfg.loss.source_weight * src + tgt["target_objective"]).item()
 
 
 def provenance(cfg: Config, device: torch.device) -> dict[str, Any]:
@@ -165,7 +184,7 @@ def train(
     train_examples, dev_examples = load_split("train", data_dir), load_split("dev", data_dir)
     vocab = Vocab.build([ex.instruction for ex in train_examples])
     train_batch = make_batch(train_examples, vocab)
-    dev_batch = make_batch(dev_examples, vocab)
+    dev_batch = make_batch(dev_examples, vocab).to(device)
 
     torch.manual_seed(cfg.seed)
     generator = torch.Generator().manual_seed(cfg.seed)
@@ -202,7 +221,8 @@ def train(
             losses = _train_epoch(
                 model, criterion, optimizer, train_batch, cfg, stage, generator, device
             )
-            dev = evaluate_batch(member, dev_batch.to(device))
+            dev = evaluate_batch(member, dev_batch)
+            dev["loss"] = dev_loss(model, criterion, dev_batch, cfg, stage)
             eligible = stage == schedule[-1]  # a sampling model is chosen among sampling epochs
             score = selection_score(dev, cfg.train.selection)
             is_best = eligible and score < resume.best_score
@@ -270,6 +290,7 @@ def length_bucketed_batches(
 def _train_epoch(model, criterion, optimizer, data: Batch, cfg: Config, stage, generator, device):
     """One pass over the shuffled training set; returns mean losses."""
     model.train()
+    source_loss = build_source_loss(cfg.loss.source)
     totals = torch.zeros(3)
     for rows in length_bucketed_batches(data.lengths, cfg.train.batch_size, generator):
         batch = data.index(rows)

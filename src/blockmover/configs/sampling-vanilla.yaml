@@ -3,3 +3,5 @@ name: sampling-vanilla
 loss:
   target: sampling
   anneal: false
+train:
+  epochs: 24  # as long as the annealed sampling model

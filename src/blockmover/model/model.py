@@ -37,6 +37,7 @@ class ModelOutput:
     )  # (B, D_s): what the offset MLP read (the REINFORCE baseline's input)
     source_word_weights: torch.Tensor | None = None  # (B, N, L), dual attention only
     reference_word_weights: torch.Tensor | None = None
+    source_position: torch.Tensor | None = None  # (B, 3): a regressed source position (baselines)
 
     @property
     def source_probs(self) -> torch.Tensor:

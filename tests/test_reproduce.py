@@ -1,0 +1,237 @@
+"""`blockmover reproduce` on tiny models: tables, reuse, resume, failures; bootstrap; ensembles."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+import torch
+from rich.console import Console
+from toys import TINY, tiny_config, toy_batch
+from typer.testing import CliRunner
+
+from blockmover.cli import app
+from blockmover.config import config_to_dict, load_config
+from blockmover.model import build_model
+from blockmover.predict import TrainedModel, predict
+from blockmover.reproduce import bootstrap_moves, format_cell, mean_std, reproduce
+
+TINY_TRAIN = [*TINY, "train.epochs=2", "train.batch_size=128"]
+runner = CliRunner()
+
+
+def _console() -> Console:
+    return Console(file=io.StringIO(), width=200)
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory, data_dir):
+    """full and sampling, seeds 0 and 1, two epochs each."""
+    root = tmp_path_factory.mktemp("reproduce")
+    report = reproduce(
+        seeds=2,
+        out=root / "results",
+        runs=root / "runs",
+        jobs=2,
+        data_dir=data_dir,
+        configs=["full", "sampling"],
+        overrides=TINY_TRAIN,
+        console=_console(),
+    )
+    return root, report
+
+
+def test_trains_everything_and_writes_the_tables(reproduced):
+    root, report = reproduced
+    assert sorted(report.training.trained) == ["full-0", "full-1", "sampling-0", "sampling-1"]
+    assert not report.failed and not report.training.reused
+    table1 = (root / "results" / "table1.md").read_text()
+    table2 = (root / "results" / "table2.md").read_text()
+    for label in (
+        "Annealed Sampling Loss",
+        "Full Model (Expectation)",
+        "Expectation Model w/ Ensemble",
+        "Sampling Model w/ Ensemble",
+    ):
+        assert f"| {label} | 2 |" in table1
+    for label in (
+        "Our Expectation Model",
+        "Our Sampling Model",
+        "Our Expectation Model w/ Ensemble",
+        "Our Sampling Model w/ Ensemble",
+    ):
+        assert f"| {label} | 2 |" in table2
+    assert "Dual Attention" not in table1 and "CNN + Dual" not in table2  # dual not trained
+    assert "dev split" in table1 and "test split" in table2 and "ddof=1" in table2
+    assert "*95% CI (full-0 run)*" in table2 and "*95% CI (ensemble)*" in table2
+    assert table2.count("*paper*") >= 4
+
+
+def test_results_json_agrees_with_the_run_folders(reproduced):
+    root, _ = reproduced
+    records = json.loads((root / "results" / "results.json").read_text())
+    by = {(r["table"], r["key"], r["metric"]): r for r in records}
+    per_run = [
+        json.loads((root / "runs" / f"full-{s}" / "eval-test.json").read_text())["metrics"]
+        for s in (0, 1)
+    ]
+    row = by[(2, "full", "target_mean")]
+    values = [m["target_mean"] for m in per_run]
+    assert row["value"] == pytest.approx(np.mean(values))
+    assert row["std"] == pytest.approx(np.std(values, ddof=1))
+    assert row["seeds"] == [0, 1] and row["n_seeds"] == 2 and row["split"] == "test"
+    assert row["unit"] == "block lengths" and row["paper"] == 3.07
+    assert row["ci95"] is not None and row["ci95_of"] == "full-0"
+    assert by[(2, "full", "source_acc")]["unit"] == "fraction"
+    ensemble = by[(2, "full-ensemble", "target_mean")]
+    assert ensemble["std"] is None and ensemble["combine"] in ("mean", "median")
+    assert ensemble["combine"] == by[(1, "full-ensemble", "target_mean")]["combine"]  # from dev
+    assert by[(1, "full", "target_mean")]["ci95"] is None  # intervals only on Table 2's headline
+
+
+def test_a_second_run_trains_nothing(reproduced, data_dir):
+    root, _ = reproduced
+    watched = [
+        p
+        for run in (root / "runs").iterdir()
+        for p in (run / "best.safetensors", run / "eval-test.json", run / "metrics.jsonl")
+    ]
+    before = {p: p.stat().st_mtime_ns for p in watched}
+    again = reproduce(
+        seeds=2,
+        out=root / "results",
+        runs=root / "runs",
+        jobs=2,
+        data_dir=data_dir,
+        configs=["full", "sampling"],
+        overrides=TINY_TRAIN,
+        console=_console(),
+    )
+    assert again.training.trained == [] and len(again.training.reused) == 4
+    assert {p: p.stat().st_mtime_ns for p in watched} == before  # nor re-scored
+
+
+def test_a_half_trained_run_is_finished_and_a_broken_one_reported(tmp_path, data_dir):
+    runs = tmp_path / "runs"
+    common = dict(out=tmp_path / "results", runs=runs, jobs=2, data_dir=data_dir)
+    once = [*TINY_TRAIN, "train.epochs=1"]
+    reproduce(seeds=1, configs=["full"], overrides=once, console=_console(), **common)
+    first = (runs / "full-0" / "metrics.jsonl").read_text()
+    started = (runs / "full-0" / "provenance.json").stat().st_mtime_ns
+    # full-1: a folder of the right config whose saved state is garbage
+    broken = runs / "full-1"
+    broken.mkdir()
+    cfg = load_config("full", [*TINY_TRAIN, "seed=1"])
+    (broken / "config.json").write_text(json.dumps(config_to_dict(cfg)))
+    (broken / "state.pt").write_text("not a checkpoint")
+    console = _console()
+    report = reproduce(seeds=2, configs=["full"], overrides=TINY_TRAIN, console=console, **common)
+    assert report.training.trained == ["full-0"] and list(report.failed) == ["full-1"]
+    lines = (runs / "full-0" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 2 and lines[0] == first.strip()  # resumed: epoch 0 kept as it was
+    assert (runs / "full-0" / "provenance.json").stat().st_mtime_ns == started
+    shown = console.file.getvalue()
+    assert "full-1 failed" in shown and "UnpicklingError" in shown  # the log's tail
+    table1 = (tmp_path / "results" / "table1.md").read_text()
+    assert "| Full Model (Expectation) | 1 |" in table1  # the failed run is left out
+
+
+def test_cli_refuses_to_reuse_a_folder_of_another_config(reproduced, data_dir, tmp_path):
+    root, _ = reproduced
+    result = runner.invoke(
+        app,
+        [
+            "reproduce",
+            "--seeds",
+            "1",
+            "--configs",
+            "full",
+            "--runs",
+            str(root / "runs"),  # holds tiny runs, not the shipped full config
+            "--out",
+            str(tmp_path / "results"),
+            "--data-dir",
+            str(data_dir),
+            "--device",
+            "cpu",
+        ],
+    )
+    assert result.exit_code == 1 and "another config" in result.output
+    assert "model.hidden_dim" in result.output
+    bad = runner.invoke(app, ["reproduce", "--configs", "nope", "--runs", str(tmp_path)])
+    assert bad.exit_code == 2 and "full" in bad.output
+
+
+def test_evaluate_bootstrap_uses_the_same_intervals(reproduced, data_dir):
+    root, _ = reproduced
+    run = root / "runs" / "full-0"
+    args = ["evaluate", str(run), "--split", "test", "--data-dir", str(data_dir)]
+    plain = runner.invoke(app, args)
+    with_ci = runner.invoke(app, [*args, "--bootstrap", "300"])
+    assert plain.exit_code == 0 and with_ci.exit_code == 0, with_ci.output
+    assert "ci95" not in plain.stdout.strip().splitlines()[-1]
+    line = json.loads(with_ci.stdout.strip().splitlines()[-1])
+    cached = json.loads((run / "eval-test.json").read_text())
+    moves = [(scene, start) for scene, start, _ in cached["examples"]]
+    errors = {k: np.asarray(v) for k, v in cached["errors"].items()}
+    expected = bootstrap_moves(errors, moves, resamples=300)
+    assert line["source_acc_ci95"] == pytest.approx(list(expected["source_acc"]))
+    assert line["target_mean_ci95"] == pytest.approx(list(expected["target_mean"]))
+    assert line["target_mean_ci95"][0] <= line["target_mean"] <= line["target_mean_ci95"][1]
+
+
+def test_bootstrap_resamples_moves_not_examples():
+    # 80 moves of 9 instructions; within a move errors vary, but every move has the same ones
+    target = np.tile(np.arange(9, dtype=float), 80)
+    correct = np.tile(np.arange(9) < 5, 80)
+    moves = [(f"scene{m // 10}", m % 10) for m in range(80) for _ in range(9)]
+    errors = {"source_correct": correct, "target_error": target}
+    by_move = bootstrap_moves(errors, moves)
+    assert by_move["target_mean"] == pytest.approx((4.0, 4.0))
+    assert by_move["source_acc"] == pytest.approx((5 / 9, 5 / 9))
+    by_example = bootstrap_moves(errors, list(range(len(target))))
+    assert by_example["target_mean"][1] - by_example["target_mean"][0] > 0.2
+
+
+def test_bootstrap_interval_is_seeded_and_covers_the_estimate():
+    rng = np.random.default_rng(1)
+    move_error = rng.uniform(1, 6, 80)
+    target = np.repeat(move_error, 9) + rng.normal(0, 0.1, 720)
+    errors = {"source_correct": np.repeat(rng.random(80) < 0.5, 9), "target_error": target}
+    moves = np.repeat(np.arange(80), 9).tolist()
+    a, b = bootstrap_moves(errors, moves), bootstrap_moves(errors, moves)
+    assert a == b
+    lo, hi = a["target_mean"]
+    assert lo < target.mean() < hi and hi - lo > 0.3  # spread of the move means / sqrt(80)
+    assert bootstrap_moves(errors, moves, seed=1) != a
+
+
+def test_mean_std_and_cells():
+    mean, std = mean_std([0.50, 0.52, 0.54])
+    assert mean == pytest.approx(0.52) and std == pytest.approx(0.02)  # ddof=1
+    assert mean_std([3.0]) == (3.0, None)
+    assert format_cell("source_acc", 0.5234, 0.0112) == "52.3 ± 1.1%"
+    assert format_cell("source_acc", 0.561) == "56.1%"
+    assert format_cell("target_mean", 3.1234, 0.0456) == "3.12 ± 0.05"
+    assert format_cell("target_median", None) == "–"
+
+
+def test_median_combine_differs_from_mean_on_three_members():
+    vocab, batch = toy_batch(size=4, blocks=5)
+    cfg = tiny_config("full")
+    members = []
+    for seed in range(3):
+        torch.manual_seed(seed)
+        model = build_model(cfg.model, len(vocab)).eval()
+        members.append(TrainedModel(None, cfg, vocab, model, 0))  # type: ignore[arg-type]
+    singles = np.stack([predict([m], batch).target for m in members])  # (3, B, 3)
+    mean, median = predict(members, batch), predict(members, batch, combine="median")
+    assert np.allclose(mean.target, singles.mean(0), atol=1e-6)
+    assert np.allclose(median.target, np.median(singles, 0), atol=1e-6)
+    assert not np.allclose(mean.target, median.target)
+    assert np.array_equal(mean.source, median.source)  # only the target changes
+    assert np.allclose(mean.source_probs, median.source_probs)
+    with pytest.raises(ValueError, match="combine"):
+        predict(members, batch, combine="mode")
