@@ -246,7 +246,7 @@ def evaluate(
         moves = [(ex.scene, ex.start) for ex in result.examples]
         intervals = bootstrap_moves(result.errors, moves, resamples=bootstrap)
     m = result.metrics
-    label = str(run_dirs[0]) if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
+    label = Path(run_dirs[0]).name if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
     table = Table(
         "",
         "source acc",
@@ -260,7 +260,7 @@ def evaluate(
     name = members[0].config.name + ("-ensemble" if len(members) > 1 else "")
     paper = published(name, split)
     if paper:
-        table.add_row(f"paper ({name})", *_cells(paper), style="dim")
+        table.add_row("paper", *_cells(paper), style="dim")
     out.print(table)
     if intervals:
         acc, tgt = intervals["source_acc"], intervals["target_mean"]

@@ -1,0 +1,108 @@
+"""The Python API on a hand-made world, with an untrained tiny model (no data needed)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from toys import SENTENCES, tiny_config
+
+from blockmover.api import BlockMover, check_world
+from blockmover.cli import DictPredictor
+from blockmover.data import Vocab
+from blockmover.model import build_model
+from blockmover.predict import TrainedModel
+
+WORLD = [[-0.3, 0.0762, 0.4], [0.25, 0.0762, 0.4], [0.25, 0.2286, 0.4], [0.0, 0.0762, -0.5]]
+
+
+def _mover(name: str = "full") -> BlockMover:
+    cfg = tiny_config(name)
+    vocab = Vocab.build(SENTENCES)
+    model = build_model(cfg.model, len(vocab)).eval()
+    return BlockMover([TrainedModel(None, cfg, vocab, model, 0)])
+
+
+@pytest.mark.parametrize("name", ["full", "dual", "sampling"])
+def test_predict_on_a_hand_made_world(name):
+    result = _mover(name).predict(WORLD, "move the left block onto the zorblax stack")
+    assert 0 <= result.source < 4 and 0 <= result.reference < 4
+    assert len(result.source_probs) == len(result.reference_probs) == 4
+    assert sum(result.source_probs) == pytest.approx(1, abs=1e-4)
+    assert result.source == max(range(4), key=lambda i: result.source_probs[i])
+    assert result.unknown_words == ["onto", "zorblax"]
+    assert len(result.target) == len(result.offset) == 3
+    if name == "sampling":  # one interpretable reference block plus the offset
+        expected = [WORLD[result.reference][k] + result.offset[k] for k in range(3)]
+        assert result.target == pytest.approx(expected, abs=1e-5)
+    else:  # E[R] + mu_o
+        expected = [
+            sum(p * b[k] for p, b in zip(result.reference_probs, WORLD, strict=True))
+            + result.offset[k]
+            for k in range(3)
+        ]
+        assert result.target == pytest.approx(expected, abs=1e-4)
+    assert (result.source_word_weights is not None) == (name == "dual")
+    if name == "dual":
+        assert len(result.source_word_weights) == len(result.words)
+    json.dumps(result.to_dict())  # JSON-ready
+
+
+def test_batched_equals_one_at_a_time():
+    mover = _mover()
+    worlds = [WORLD, WORLD[:2], WORLD + [[0.5, 0.0762, 0.5]]]
+    texts = [
+        "move the left block",
+        "put the top block on the stack",
+        "the rightmost block goes left",
+    ]
+    batched = mover.predict_many(worlds, texts)
+    for world, text, result in zip(worlds, texts, batched, strict=True):
+        single = mover.predict(world, text)
+        assert single.source == result.source
+        assert single.target == pytest.approx(result.target, abs=1e-5)
+
+
+@pytest.mark.parametrize(
+    "world",
+    [[], [[0, 0]], [[0, 0, float("nan")]], [[0, 0, 0]] * 21, "blocks", [[0, 0, "x"]]],
+)
+def test_bad_worlds_get_a_clear_error(world):
+    with pytest.raises(ValueError, match="block|world|finite"):
+        check_world(world)
+
+
+def test_empty_instruction_is_an_error():
+    with pytest.raises(ValueError, match="instruction"):
+        _mover().predict(WORLD, "   ")
+
+
+def test_server_predictor_answers_plain_dicts():
+    predictor = DictPredictor(_mover())
+    answer = predictor.predict(WORLD, "move the left block")
+    assert {"source", "source_probs", "reference", "reference_probs", "offset", "target"} <= set(
+        answer
+    )
+    assert predictor.max_blocks == 20
+    torch.testing.assert_close(
+        torch.tensor(sum(answer["reference_probs"])), torch.tensor(1.0), atol=1e-4, rtol=0
+    )
+
+
+def test_server_with_the_real_model():
+    from fastapi.testclient import TestClient
+
+    from blockmover.serve import create_app
+
+    client = TestClient(create_app(DictPredictor(_mover()), {"dev": []}))
+    good = client.post("/api/predict", json={"world": WORLD, "instruction": "move the left block"})
+    assert good.status_code == 200 and len(good.json()["target"]) == 3
+    for bad in (
+        {"world": WORLD},
+        {"world": [[0, 0]], "instruction": "x"},
+        {"world": WORLD, "instruction": "x" * 1001},
+        {"world": [[0, 0, 1e9]], "instruction": "x"},
+    ):
+        response = client.post("/api/predict", json=bad)
+        assert 400 <= response.status_code < 500 and "error" in response.json()
