@@ -1,6 +1,9 @@
 # Table 2 "End-to-End FFN" (Bisk et al. 2016): one-hot words, ReLU 256, slot + direction heads.
 # Two towers (source position, target position), squared-error losses, no noise, no weight decay,
-# dropout 0.5, 100 epochs, the epoch picked by the dev loss. See baselines.py.
+# dropout 0.5, the epoch picked by the dev loss. See baselines.py.
+# Ours: batches of 128 and 10 epochs (the original: 100). The one-hot layer has ~20M weights per
+# tower, so Adam's dense update dominates a step; on dev (seed 0) the loss is lowest after
+# the first epoch and rises from then on, at lr 1e-3 and at 1e-4.
 name: bisk-ffn
 model:
   kind: bisk-ffn
@@ -10,7 +13,8 @@ loss:
   source: position
   source_weight: 1.0  # the two towers' losses simply add
 train:
-  epochs: 100
+  epochs: 10
+  batch_size: 128
   selection: dev_loss
   local_noise: 0
   global_noise: 0
