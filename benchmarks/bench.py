@@ -17,7 +17,7 @@ import time
 
 import torch
 
-from blockmover.api import BlockMover
+from blockmover.api import BlockMover, DictPredictor
 from blockmover.checkpoint import read_metrics
 from blockmover.config import load_config
 from blockmover.data import Vocab, load_split, make_batch
@@ -74,7 +74,7 @@ def time_server(members: list[TrainedModel]) -> dict:
     from blockmover.serve import create_app
 
     example = load_split("test")[0]
-    client = TestClient(create_app(BlockMover(members)))
+    client = TestClient(create_app(DictPredictor(BlockMover(members))))
     body = {"world": example.world.tolist(), "instruction": example.instruction}
     client.post("/api/predict", json=body)
     times = []

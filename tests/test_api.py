@@ -8,8 +8,7 @@ import pytest
 import torch
 from toys import SENTENCES, tiny_config
 
-from blockmover.api import BlockMover, check_world
-from blockmover.cli import DictPredictor
+from blockmover.api import BlockMover, DictPredictor, check_world
 from blockmover.data import Vocab
 from blockmover.model import build_model
 from blockmover.predict import TrainedModel

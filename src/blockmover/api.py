@@ -112,6 +112,17 @@ class BlockMover:
         return results
 
 
+class DictPredictor:
+    """The server's Predictor: BlockMover results as plain dicts."""
+
+    def __init__(self, mover: BlockMover) -> None:
+        self.mover = mover
+        self.max_blocks = mover.max_blocks
+
+    def predict(self, world: list[list[float]], instruction: str) -> dict:
+        return self.mover.predict(world, instruction).to_dict()
+
+
 def _floats(values: np.ndarray) -> list[float]:
     return [round(float(v), 6) if math.isfinite(v) else 0.0 for v in values]
 

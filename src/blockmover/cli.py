@@ -456,24 +456,13 @@ def serve(
     device: Device = None,
 ) -> None:
     """Serve an interactive page: load a dev/test scene or drag blocks, type, see the prediction."""
-    from blockmover.api import BlockMover
+    from blockmover.api import BlockMover, DictPredictor
     from blockmover.evaluate import load_runs
     from blockmover.serve import run
 
     mover = BlockMover(load_runs(run_dirs, _device(device)))
     err.print(f"blockmover demo on http://{host}:{port}/  (Ctrl-C stops it)")
     run(DictPredictor(mover), scene_examples_for_page(data_dir), host=host, port=port)
-
-
-class DictPredictor:
-    """The server's Predictor: BlockMover results as plain dicts."""
-
-    def __init__(self, mover) -> None:
-        self.mover = mover
-        self.max_blocks = mover.max_blocks
-
-    def predict(self, world: list[list[float]], instruction: str) -> dict:
-        return self.mover.predict(world, instruction).to_dict()
 
 
 def scene_examples_for_page(data_dir) -> dict[str, list[dict]]:

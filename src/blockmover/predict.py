@@ -108,7 +108,7 @@ COMBINES = ("mean", "median")
 
 
 def predict(
-    members: list[TrainedModel], batch: Batch, chunk: int = 1024, combine: str = "mean"
+    members: list[TrainedModel], batch: Batch, chunk: int = 128, combine: str = "mean"
 ) -> Prediction:
     """Predictions of one model or the ensemble of several, over a whole batch.
 
@@ -121,9 +121,10 @@ def predict(
     if combine not in COMBINES:
         raise ValueError(f"combine must be one of {', '.join(COMBINES)}, not '{combine}'")
     device = next(members[0].model.parameters()).device
+    # Chunks of similar length: each is cut to its longest instruction, so little padding is run.
+    order = torch.argsort(batch.lengths, stable=True)
     parts = []
-    for start in range(0, len(batch), chunk):
-        rows = torch.arange(start, min(start + chunk, len(batch)))
+    for rows in order.split(chunk):
         sub = batch.index(rows).to(device)
         outs = [run_model(m, sub) for m in members]
         mean = {k: torch.stack([o[k] for o in outs]).mean(0) for k in outs[0] if "word" not in k}
@@ -147,15 +148,15 @@ def predict(
                 **words,
             )
         )
-    if len(parts) == 1:
-        return parts[0]
-    return Prediction(
-        **{
-            f: (
-                np.concatenate([getattr(p, f) for p in parts])
-                if getattr(parts[0], f) is not None
-                else None
-            )
-            for f in Prediction.__dataclass_fields__
-        }
-    )
+    unsort = torch.argsort(order).numpy()
+    length = batch.words.shape[1]
+
+    def gather(field: str) -> np.ndarray | None:
+        values = [getattr(p, field) for p in parts]
+        if values[0] is None:
+            return None
+        if field.endswith("word_weights"):  # (B, L_chunk) -> (B, L)
+            values = [np.pad(v, ((0, 0), (0, length - v.shape[1]))) for v in values]
+        return np.concatenate(values)[unsort]
+
+    return Prediction(**{f: gather(f) for f in Prediction.__dataclass_fields__})
