@@ -186,11 +186,7 @@ class _Job:
 def _train_command(
     spec: RunSpec, data_dir: str | Path | None, device: str, overrides: Sequence[str]
 ) -> list[str]:
-    threads = 1
-    saved = spec.folder / "config.json"
-    if (spec.folder / STATE).exists() and saved.exists():
-        # train refuses to resume a folder whose settings differ, threads included
-        threads = json.loads(saved.read_text())["train"].get("threads", 1)
+    threads = 1  # one per process: the runs themselves are the parallelism
     command = [sys.executable, "-m", "blockmover.cli", "train", "--config", spec.config]
     command += ["--seed", str(spec.seed), "--out", str(spec.folder), "--quiet"]
     command += ["--device", device]

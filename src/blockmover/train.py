@@ -326,7 +326,7 @@ def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.devi
     config_path = out_dir / "config.yaml"
     if (out_dir / STATE).exists():
         saved = json.loads((out_dir / "config.json").read_text())
-        if _without_epochs(saved) != _without_epochs(config_to_dict(cfg)):
+        if _resumable(saved) != _resumable(config_to_dict(cfg)):
             raise TrainingError(
                 f"{out_dir} holds a run of a different config; give another --out or delete it"
             )
@@ -342,9 +342,11 @@ def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.devi
     return Resume()
 
 
-def _without_epochs(values: dict[str, Any]) -> dict[str, Any]:
-    """A resumed run may be given more epochs; every other setting must match."""
-    return {**values, "train": {k: v for k, v in values["train"].items() if k != "epochs"}}
+def _resumable(values: dict[str, Any]) -> dict[str, Any]:
+    """A resumed run may be given more epochs or another thread count (threads do not change the
+    numbers: 1 and 2 threads give identical runs here); every other setting must match."""
+    free = ("epochs", "threads")
+    return {**values, "train": {k: v for k, v in values["train"].items() if k not in free}}
 
 
 def default_device() -> str:
