@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from toys import forward as _forward
 from toys import tiny_config, toy_batch
 
 from blockmover.baselines import BiskBaseline, Tower, nearest_block_logits, soft_reference
@@ -24,10 +25,6 @@ from blockmover.predict import load_run, predict
 from blockmover.train import selection_score, train
 
 KINDS = ["bisk-ffn", "bisk-rnn"]
-
-
-def _forward(model, batch):
-    return model(batch.words, batch.lengths, batch.world, batch.block_mask)
 
 
 @pytest.mark.parametrize("name", KINDS)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from toys import forward as _forward
 from toys import tiny_config, toy_batch
 
 from blockmover.checkpoint import load_weights, save_weights
@@ -12,10 +13,6 @@ from blockmover.losses import Stage, TargetCriterion, expectation_loss, source_l
 from blockmover.model import build_model
 
 VARIANTS = ["full", "last-hidden", "dual", "position-only", "non-joint"]
-
-
-def _forward(model, batch):
-    return model(batch.words, batch.lengths, batch.world, batch.block_mask)
 
 
 @pytest.mark.parametrize("name", VARIANTS)

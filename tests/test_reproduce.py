@@ -30,7 +30,12 @@ def _console() -> Console:
 def reproduced(tmp_path_factory, data_dir):
     """full and sampling, seeds 0 and 1, two epochs each."""
     root = tmp_path_factory.mktemp("reproduce")
-    report = reproduce(
+    return root, _reproduce_small(root, data_dir)
+
+
+def _reproduce_small(root, data_dir):
+    """full and sampling, seeds 0 and 1, tiny models, into root."""
+    return reproduce(
         seeds=2,
         out=root / "results",
         runs=root / "runs",
@@ -40,7 +45,6 @@ def reproduced(tmp_path_factory, data_dir):
         overrides=TINY_TRAIN,
         console=_console(),
     )
-    return root, report
 
 
 def test_trains_everything_and_writes_the_tables(reproduced):
@@ -99,16 +103,7 @@ def test_a_second_run_trains_nothing(reproduced, data_dir):
         for p in (run / "best.safetensors", run / "eval-test.json", run / "metrics.jsonl")
     ]
     before = {p: p.stat().st_mtime_ns for p in watched}
-    again = reproduce(
-        seeds=2,
-        out=root / "results",
-        runs=root / "runs",
-        jobs=2,
-        data_dir=data_dir,
-        configs=["full", "sampling"],
-        overrides=TINY_TRAIN,
-        console=_console(),
-    )
+    again = _reproduce_small(root, data_dir)
     assert again.training.trained == [] and len(again.training.reused) == 4
     assert {p: p.stat().st_mtime_ns for p in watched} == before  # nor re-scored
 

@@ -45,3 +45,8 @@ def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0):
     sources = [int(i % blocks) for i in range(size)]
     targets = [w[(s + 1) % blocks] + [0.1524, 0, 0] for w, s in zip(worlds, sources, strict=True)]
     return vocab, collate(worlds, [vocab.encode(t) for t in texts], sources, targets)
+
+
+def forward(model, batch):
+    """Run a model on a Batch."""
+    return model(batch.words, batch.lengths, batch.world, batch.block_mask)
