@@ -317,7 +317,7 @@ def reproduce_command(
     95% bootstrap intervals over moves.
 
     Time: a run takes a few minutes on one core (about 5 on a busy 2-core
-    machine), so --seeds 8 (72 runs) takes about 2-3 hours on 2 cores, less
+    machine), so --seeds 8 (72 runs) takes about 1.5 (idle) to 3 (busy) hours on 2 cores, less
     with more. With every run trained it only scores them (about a minute).
     """
     from blockmover.reproduce import reproduce
