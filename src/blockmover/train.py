@@ -347,7 +347,3 @@ def _resumable(values: dict[str, Any]) -> dict[str, Any]:
     numbers: 1 and 2 threads give identical runs here); every other setting must match."""
     free = ("epochs", "threads")
     return {**values, "train": {k: v for k, v in values["train"].items() if k not in free}}
-
-
-def default_device() -> str:
-    return "cuda" if torch.cuda.is_available() else "cpu"
