@@ -316,9 +316,10 @@ def reproduce_command(
     folders: mean ± std over seeds, the ensembles, the paper's numbers and
     95% bootstrap intervals over moves.
 
-    Time: a run takes a few minutes on one core (about 5 on a busy 2-core
-    machine), so --seeds 8 (72 runs) takes about 1.5 (idle) to 3 (busy) hours on 2 cores, less
-    with more. With every run trained it only scores them (about a minute).
+    Time: a run takes 1-8 minutes on one core (non-joint is the longest), so
+    --seeds 8 (72 runs) took 2 h 03 min on an idle 2-core machine (longer when
+    busy, less with more cores). With every run trained it only scores them
+    (about 2 minutes).
     """
     from blockmover.reproduce import reproduce
 
