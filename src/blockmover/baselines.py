@@ -39,6 +39,7 @@ from torch import nn
 
 from blockmover.config import Config, ModelConfig
 from blockmover.features import BLOCK_LENGTH
+from blockmover.model.encoders import InstructionEncoder
 from blockmover.model.heads import masked_logits
 from blockmover.model.model import ModelOutput, xavier_init
 
@@ -68,18 +69,17 @@ class OneHotEncoder(nn.Module):
         return []
 
 
-class RecurrentEncoder(nn.Module):
+class RecurrentEncoder(InstructionEncoder):
     """RNN encoder: embedding -> LSTM -> last hidden state -> dropout: (B, L) -> (B, D).
 
-    Unpacked, as InstructionEncoder: trailing padding cannot change the state at the last word.
+    The same embedding and LSTM as InstructionEncoder (built by it, so the parameters and their
+    names are the same), unpacked for the same reason; only the dropout differs: Bisk et al.'s
+    RNN applies it once, to the last state.
     """
 
-    def __init__(self, vocab_size: int, embedding_dim: int, hidden_dim: int, dropout: float):
-        super().__init__()
-        self.embedding = nn.Embedding(vocab_size, embedding_dim, padding_idx=0)
-        self.lstm = nn.LSTM(embedding_dim, hidden_dim, batch_first=True)
-        self.dropout = nn.Dropout(dropout)
-        self.dim = hidden_dim
+    @property
+    def dim(self) -> int:
+        return self.hidden_dim
 
     def forward(self, words: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         hidden, _ = self.lstm(self.embedding(words))  # (B, L, D)
