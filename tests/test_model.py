@@ -105,3 +105,35 @@ def test_checkpoint_round_trip(tmp_path, name):
     assert torch.equal(a.source_logits, b.source_logits) and torch.equal(
         a.expected_target, b.expected_target
     )
+
+
+@pytest.mark.parametrize("name", ["full", "last-hidden", "dual"])
+@pytest.mark.parametrize("roles", [("source",), ("reference", "offset"), ("offset", "source")])
+def test_a_subset_of_roles_gives_the_same_outputs_and_gradients(name, roles):
+    """Non-joint's halves ask for some roles only: those outputs, and every parameter's gradient
+    through them, are what the whole model gives; the other roles' outputs are None."""
+    cfg = tiny_config(name)
+    vocab, batch = toy_batch(size=4, blocks=5)
+    model = build_model(cfg.model, len(vocab)).eval()
+    fields = {"source": ["source_logits"], "reference": ["reference_logits"]}
+    fields["offset"] = ["offset_mean", "offset_sentence"]
+    args = (batch.words, batch.lengths, batch.world, batch.block_mask)
+
+    def outputs_and_grads(asked):
+        model.zero_grad()
+        out = model(*args, asked)
+        kept = [getattr(out, f) for role in roles for f in fields[role]]
+        sum(t.square().sum() for t in kept).backward()
+        grads = {n: p.grad for n, p in model.named_parameters() if p.grad is not None}
+        return out, kept, grads
+
+    whole, whole_kept, whole_grads = outputs_and_grads(("source", "reference", "offset"))
+    part, part_kept, part_grads = outputs_and_grads(roles)
+    for a, b in zip(whole_kept, part_kept, strict=True):
+        torch.testing.assert_close(a, b)
+    for role in {"source", "reference", "offset"} - set(roles):
+        assert all(getattr(part, f) is None for f in fields[role]), role
+    for pname, grad in whole_grads.items():
+        torch.testing.assert_close(part_grads.get(pname, torch.zeros_like(grad)), grad)
+    with pytest.raises(ValueError, match="roles"):
+        model(*args, ("target",))

@@ -9,6 +9,11 @@ module A_R with independent context parameters but shared block-instruction bili
 The roles' context parameters are stored side by side in one layer so that one matrix product
 serves all three.
 
+`forward(..., roles)` may ask for a subset of the roles (non-joint training's two models each use
+only their own): the outputs of roles not asked for are None. The CNN module, whose convolutions
+are most of a training step's time, then computes only the asked roles' filters; the others
+compute every role and drop the rest (their role work is a few small matrix products).
+
 What "own context parameters" is for each module (README "Deviations and choices"):
 - cnn: each role has its own convolution filters; h_CNN^role is scored by the shared W_A and
   h_CNN^offset feeds the offset MLP (the paper's mu_o = W_2 sigma(W_1 h_CNN + a_1) + a_2).
@@ -23,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 ROLES = ("source", "reference", "offset")
@@ -30,9 +36,11 @@ ROLES = ("source", "reference", "offset")
 
 @dataclass
 class AttentionOutput:
-    source_scores: torch.Tensor  # (B, N), before masking
-    reference_scores: torch.Tensor  # (B, N)
-    sentence: torch.Tensor  # (B, D_s): the offset role's sentence vector
+    """None marks a role that `forward` was not asked for."""
+
+    source_scores: torch.Tensor | None  # (B, N), before masking
+    reference_scores: torch.Tensor | None  # (B, N)
+    sentence: torch.Tensor | None  # (B, D_s): the offset role's sentence vector
     source_word_weights: torch.Tensor | None = None  # (B, N, L): a_{i,t}, dual attention only
     reference_word_weights: torch.Tensor | None = None
 
@@ -43,6 +51,34 @@ def bilinear(blocks: torch.Tensor, matrix: torch.Tensor, context: torch.Tensor) 
     if context.dim() == 2:
         return torch.einsum("bnd,bd->bn", projected, context)
     return (projected * context).sum(-1)
+
+
+def check_roles(roles: tuple[str, ...]) -> None:
+    unknown = [role for role in roles if role not in ROLES]
+    if unknown or not roles:
+        raise ValueError(f"attention roles must be some of {', '.join(ROLES)}, not {roles}")
+
+
+def role_rows(roles: tuple[str, ...], size: int) -> torch.Tensor | None:
+    """Indices of `roles`' rows in a layer that stores ROLES side by side, `size` rows each;
+    None when all of ROLES are asked for in order (the whole layer)."""
+    check_roles(roles)
+    if tuple(roles) == ROLES:
+        return None
+    starts = [ROLES.index(role) * size for role in roles]
+    return torch.cat([torch.arange(start, start + size) for start in starts])  # (roles * size,)
+
+
+def score_roles(
+    blocks: torch.Tensor, matrix: torch.Tensor, contexts: dict[str, torch.Tensor]
+) -> AttentionOutput:
+    """Source and reference scores c_i^T W h^role through the shared matrix, and the offset
+    role's sentence vector, for the roles in `contexts` (role -> (B, D_s))."""
+
+    def score(role: str) -> torch.Tensor | None:
+        return bilinear(blocks, matrix, contexts[role]) if role in contexts else None
+
+    return AttentionOutput(score("source"), score("reference"), contexts.get("offset"))
 
 
 def _matrix(rows: int, cols: int) -> nn.Parameter:
@@ -62,24 +98,28 @@ class CnnAttention(nn.Module):
         self.sentence_dim = len(kernel_sizes) * filters
         self.attention_matrix = _matrix(block_dim, self.sentence_dim)  # W_A, shared
 
-    def contexts(self, hidden: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
-        """(B, L, D) -> (B, roles, K * F): h_CNN for every role."""
+    def contexts(
+        self, hidden: torch.Tensor, word_mask: torch.Tensor, roles: tuple[str, ...] = ROLES
+    ) -> torch.Tensor:
+        """(B, L, D) -> (B, roles, K * F): h_CNN for each of `roles`, from their filters only."""
         batch, length, _ = hidden.shape
         channels = hidden.transpose(1, 2)  # (B, D, L)
+        rows = role_rows(roles, self.filters)
         pooled = []
         for conv in self.convs:
-            maps = torch.relu(conv(channels))[..., :length]  # (B, roles * F, L)
+            if rows is None:
+                maps = conv(channels)  # (B, roles * F, L + 1 or L)
+            else:
+                maps = F.conv1d(channels, conv.weight[rows], conv.bias[rows], padding=conv.padding)
+            maps = torch.relu(maps)[..., :length]  # (B, roles * F, L)
             maps = maps.masked_fill(~word_mask[:, None, :], 0.0)  # ReLU >= 0: padding never wins
-            pooled.append(maps.amax(dim=-1).view(batch, len(ROLES), self.filters))
+            pooled.append(maps.amax(dim=-1).view(batch, len(roles), self.filters))
         return torch.cat(pooled, dim=-1)  # (B, roles, K * F)
 
-    def forward(self, hidden, word_mask, last, blocks) -> AttentionOutput:
-        context = self.contexts(hidden, word_mask)  # (B, roles, K * F)
-        return AttentionOutput(
-            source_scores=bilinear(blocks, self.attention_matrix, context[:, 0]),
-            reference_scores=bilinear(blocks, self.attention_matrix, context[:, 1]),
-            sentence=context[:, 2],
-        )
+    def forward(self, hidden, word_mask, last, blocks, roles=ROLES) -> AttentionOutput:
+        context = self.contexts(hidden, word_mask, roles)  # (B, roles, K * F)
+        contexts = dict(zip(roles, context.unbind(1), strict=True))  # role -> (B, K * F)
+        return score_roles(blocks, self.attention_matrix, contexts)
 
 
 class LastHiddenAttention(nn.Module):
@@ -91,13 +131,11 @@ class LastHiddenAttention(nn.Module):
         self.sentence_dim = hidden_dim
         self.attention_matrix = _matrix(block_dim, hidden_dim)  # W_A, shared
 
-    def forward(self, hidden, word_mask, last, blocks) -> AttentionOutput:
+    def forward(self, hidden, word_mask, last, blocks, roles=ROLES) -> AttentionOutput:
+        check_roles(roles)
         context = torch.tanh(self.context(last)).view(len(last), len(ROLES), -1)  # (B, roles, D)
-        return AttentionOutput(
-            source_scores=bilinear(blocks, self.attention_matrix, context[:, 0]),
-            reference_scores=bilinear(blocks, self.attention_matrix, context[:, 1]),
-            sentence=context[:, 2],
-        )
+        contexts = {role: context[:, ROLES.index(role)] for role in roles}
+        return score_roles(blocks, self.attention_matrix, contexts)
 
 
 class DualAttention(nn.Module):
@@ -121,7 +159,8 @@ class DualAttention(nn.Module):
         per_block = word_weights @ words  # (B, N, D): z_i
         return bilinear(blocks, self.block_matrix, per_block), word_weights
 
-    def forward(self, hidden, word_mask, last, blocks) -> AttentionOutput:
+    def forward(self, hidden, word_mask, last, blocks, roles=ROLES) -> AttentionOutput:
+        check_roles(roles)
         batch, length, dim = hidden.shape
         words = torch.tanh(self.context(hidden)).view(
             batch, length, len(ROLES), dim
@@ -131,6 +170,12 @@ class DualAttention(nn.Module):
         offset_weight = self.context.weight[2 * dim :]  # the offset role's rows
         offset_bias = self.context.bias[2 * dim :]
         sentence = torch.tanh(last @ offset_weight.T + offset_bias)  # (B, D)
+        if "source" not in roles:
+            source = source_weights = None
+        if "reference" not in roles:
+            reference = reference_weights = None
+        if "offset" not in roles:
+            sentence = None
         return AttentionOutput(source, reference, sentence, source_weights, reference_weights)
 
 

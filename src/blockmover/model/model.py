@@ -7,7 +7,10 @@ Joint training (section "Joint Training") is one SourceTargetModel whose source 
 roles share the word embedding, LSTM, block encoder and bilinear matrices. Non-joint training
 (`model.joint: false`) is `NonJointModel`: two SourceTargetModels with no shared parameter; the
 first supplies the source, the second the reference and offset, so the summed loss trains each
-on its own objective.
+on its own objective. Each computes only the attention roles it supplies (`roles`): the rest
+would reach no output and get no gradient, so skipping them changes the outputs and gradients
+only by float rounding (a test checks this; the smaller convolutions sum in another order) and
+makes a non-joint epoch about a fifth faster.
 """
 
 from __future__ import annotations
@@ -19,14 +22,15 @@ from torch import nn
 
 from blockmover.config import ModelConfig
 from blockmover.features import BLOCK_LENGTH, FEATURE_SETS, block_features
-from blockmover.model.attention import build_attention
+from blockmover.model.attention import ROLES, build_attention
 from blockmover.model.encoders import BlockEncoder, InstructionEncoder
 from blockmover.model.heads import OffsetHead, masked_logits
 
 
 @dataclass
 class ModelOutput:
-    """Named outputs. Positions and offsets are in block lengths."""
+    """Named outputs. Positions and offsets are in block lengths. A SourceTargetModel asked for
+    a subset of the roles leaves the others' outputs None; every model's own output is whole."""
 
     source_logits: torch.Tensor  # (B, N), padded blocks at -1e9
     reference_logits: torch.Tensor  # (B, N)
@@ -83,18 +87,21 @@ class SourceTargetModel(nn.Module):
         lengths: torch.Tensor,
         world: torch.Tensor,
         block_mask: torch.Tensor,
+        roles: tuple[str, ...] = ROLES,
     ) -> ModelOutput:
-        """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask -> ModelOutput."""
+        """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask -> ModelOutput, with the
+        outputs of the attention roles not in `roles` None."""
         word_mask = words != 0  # (B, L)
         hidden, last = self.encoder(words, lengths)  # (B, L, D), (B, D)
         feats = block_features(world, block_mask, self.features, self.board_half_extent)
         feats = feats * self.feature_scale  # (B, N, F)
         blocks = self.block_encoder(feats)  # (B, N, C)
-        attended = self.attention(hidden, word_mask, last, blocks)
+        attended = self.attention(hidden, word_mask, last, blocks, roles)
+        sentence = attended.sentence
         return ModelOutput(
-            source_logits=masked_logits(attended.source_scores, block_mask),
-            reference_logits=masked_logits(attended.reference_scores, block_mask),
-            offset_mean=self.offset(attended.sentence),  # (B, 3)
+            source_logits=_masked(attended.source_scores, block_mask),  # (B, N)
+            reference_logits=_masked(attended.reference_scores, block_mask),  # (B, N)
+            offset_mean=None if sentence is None else self.offset(sentence),  # (B, 3)
             block_positions=world / BLOCK_LENGTH,  # (B, N, 3) block lengths
             offset_sentence=attended.sentence,
             source_word_weights=attended.source_word_weights,
@@ -116,8 +123,8 @@ class NonJointModel(nn.Module):
         self.sentence_dim = self.target_model.sentence_dim
 
     def forward(self, words, lengths, world, block_mask) -> ModelOutput:
-        source = self.source_model(words, lengths, world, block_mask)
-        target = self.target_model(words, lengths, world, block_mask)
+        source = self.source_model(words, lengths, world, block_mask, ("source",))
+        target = self.target_model(words, lengths, world, block_mask, ("reference", "offset"))
         return ModelOutput(
             source_logits=source.source_logits,
             reference_logits=target.reference_logits,
@@ -130,6 +137,10 @@ class NonJointModel(nn.Module):
 
     def clipped_parameters(self) -> list[nn.Parameter]:
         return self.source_model.clipped_parameters() + self.target_model.clipped_parameters()
+
+
+def _masked(scores: torch.Tensor | None, block_mask: torch.Tensor) -> torch.Tensor | None:
+    return None if scores is None else masked_logits(scores, block_mask)
 
 
 def xavier_init(module: nn.Module) -> None:
