@@ -16,7 +16,7 @@ from blockmover.cli import app
 from blockmover.config import config_to_dict, load_config
 from blockmover.model import build_model
 from blockmover.predict import TrainedModel, predict
-from blockmover.reproduce import bootstrap_moves, format_cell, mean_std, reproduce
+from blockmover.reproduce import bootstrap_moves, format_cell, mean_std, plan_runs, reproduce
 
 TINY_TRAIN = [*TINY, "train.epochs=2", "train.batch_size=128"]
 runner = CliRunner()
@@ -230,3 +230,12 @@ def test_median_combine_differs_from_mean_on_three_members():
     assert np.allclose(mean.source_probs, median.source_probs)
     with pytest.raises(ValueError, match="combine"):
         predict(members, batch, combine="mode")
+
+
+def test_plan_puts_the_headline_first_then_each_seeds_longest_runs(tmp_path):
+    configs = ["dual", "full", "last-hidden", "non-joint", "sampling"]
+    names = [spec.name for spec in plan_runs(configs, 2, tmp_path)]
+    assert names == [
+        *["full-0", "sampling-0", "full-1", "sampling-1"],
+        *["non-joint-0", "dual-0", "last-hidden-0", "non-joint-1", "dual-1", "last-hidden-1"],
+    ]

@@ -6,7 +6,7 @@ split) of Tan & Bansal (2018). Three steps, each reading only what the one befor
 1. **Train** (`train_runs`): every table config x seeds 0..N-1 is a run folder
    `{runs}/{config}-{seed}`. Finished folders are reused, unfinished ones resume from their
    `state.pt`, missing ones are trained, as `blockmover train` subprocesses (one CPU thread each,
-   up to `jobs` at once, headline configs first).
+   up to `jobs` at once, headline configs first, then the longest runs first).
 2. **Score** (`run_errors`): each run's per-example errors on dev and test, cached in the run
    folder as `eval-{split}.json` and recomputed when `best.safetensors` is newer.
 3. **Tabulate** (`build_tables`): single-model rows as mean ± sample std (ddof=1) over seeds,
@@ -59,6 +59,19 @@ TABLE_CONFIGS = (
     "bisk-ffn",
     "bisk-rnn",
 )
+# The other configs, longest run first (measured seconds of one run, two runs sharing the 2-core
+# machine: non-joint ~370, sampling-vanilla 236, bisk-rnn 207, position-only 172, bisk-ffn ~95
+# with its large checkpoints, dual 91, last-hidden 69), so that each seed's short runs fill the
+# lanes last and the final run leaves the other lane idle for a minute at most.
+LONGEST_FIRST = (
+    "non-joint",
+    "sampling-vanilla",
+    "bisk-rnn",
+    "position-only",
+    "bisk-ffn",
+    "dual",
+    "last-hidden",
+)
 SPLITS = ("dev", "test")
 COLUMNS = ("source_acc", "source_median", "source_mean", "target_median", "target_mean")
 SOURCE = COLUMNS[:3]
@@ -100,7 +113,7 @@ def plan_runs(
     configs: Sequence[str], seeds: int, runs_dir: str | Path, overrides: Sequence[str] = ()
 ) -> list[RunSpec]:
     """Every (config, seed) run, headline configs first (their seeds interleaved, so an early
-    stop still leaves seed 0 of both), then the ablations seed by seed."""
+    stop still leaves seed 0 of both), then the ablations seed by seed, longest first."""
     runs_dir = Path(runs_dir)
 
     def spec(config: str, seed: int) -> RunSpec:
@@ -114,7 +127,10 @@ def plan_runs(
         )
 
     headline = [c for c in HEADLINE if c in configs]
-    rest = [c for c in configs if c not in HEADLINE]
+    rest = sorted(
+        (c for c in configs if c not in HEADLINE),
+        key=lambda c: LONGEST_FIRST.index(c) if c in LONGEST_FIRST else len(LONGEST_FIRST),
+    )
     return [spec(c, s) for s in range(seeds) for c in headline] + [
         spec(c, s) for s in range(seeds) for c in rest
     ]
