@@ -84,20 +84,31 @@ class Prediction:
     reference_word_weights: np.ndarray | None = None  # (B, L) for the predicted reference
 
 
-@torch.no_grad()
-def run_model(member: TrainedModel, batch: Batch) -> dict[str, torch.Tensor]:
-    """One member's outputs on a batch already on the right device."""
-    out = member.model(batch.words, batch.lengths, batch.world, batch.block_mask)
+def length_sorted_chunks(lengths: torch.Tensor, chunk: int = 128) -> list[torch.Tensor]:
+    """Row indices in chunks of similar instruction length: each chunk is cut to its longest
+    instruction, so little padding is run."""
+    return list(torch.argsort(lengths, stable=True).split(chunk))
+
+
+def outputs_of(out: ModelOutput, target_mode: str) -> dict[str, torch.Tensor]:
+    """What a prediction reads of a model's output."""
     result = {
         "source_probs": out.source_probs,
         "reference_probs": out.reference_probs,
         "offset": out.offset_mean,
-        "target": predicted_target(out, member.config.loss.target),
+        "target": predicted_target(out, target_mode),
     }
     if out.source_word_weights is not None:
         result["source_word_weights"] = out.source_word_weights
         result["reference_word_weights"] = out.reference_word_weights
     return result
+
+
+@torch.no_grad()
+def run_model(member: TrainedModel, batch: Batch) -> dict[str, torch.Tensor]:
+    """One member's outputs on a batch already on the right device."""
+    out = member.model(batch.words, batch.lengths, batch.world, batch.block_mask)
+    return outputs_of(out, member.config.loss.target)
 
 
 def _per_block(weights: torch.Tensor, chosen: torch.Tensor) -> np.ndarray:
@@ -121,10 +132,9 @@ def predict(
     if combine not in COMBINES:
         raise ValueError(f"combine must be one of {', '.join(COMBINES)}, not '{combine}'")
     device = next(members[0].model.parameters()).device
-    # Chunks of similar length: each is cut to its longest instruction, so little padding is run.
-    order = torch.argsort(batch.lengths, stable=True)
+    chunks = length_sorted_chunks(batch.lengths, chunk)
     parts = []
-    for rows in order.split(chunk):
+    for rows in chunks:
         sub = batch.index(rows).to(device)
         outs = [run_model(m, sub) for m in members]
         mean = {k: torch.stack([o[k] for o in outs]).mean(0) for k in outs[0] if "word" not in k}
@@ -148,7 +158,7 @@ def predict(
                 **words,
             )
         )
-    unsort = torch.argsort(order).numpy()
+    unsort = torch.argsort(torch.cat(chunks)).numpy()
     length = batch.words.shape[1]
 
     def gather(field: str) -> np.ndarray | None:

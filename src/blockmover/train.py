@@ -1,9 +1,9 @@
 """Training: `train(cfg, out_dir)` -> a run folder (section "Training Details").
 
 Adam (lr 1e-3) with weight decay on every parameter; gradient clipping on the LSTM parameters;
-training-set noise; joint loss L_src + L_tgt. After every epoch the model is scored on dev (the
-paper's metrics and `dev_loss`, the training objective there), and the epoch with the best dev
-selection score is kept as `best.safetensors` (the test split is never read here). Each epoch
+training-set noise; joint loss L_src + L_tgt. After every epoch the model is scored on dev in one
+pass (the paper's metrics and `loss`, the training objective there), and the epoch with the best
+dev selection score is kept as `best.safetensors` (the test split is never read here). Each epoch
 ends by saving weights, optimizer and random state, so a run killed at any point resumes from
 its last finished epoch with the same numbers.
 
@@ -46,7 +46,7 @@ from blockmover.features import BLOCK_LENGTH
 from blockmover.losses import TargetCriterion, annealing_schedule, build_source_loss
 from blockmover.metrics import compute_metrics
 from blockmover.model import build_model
-from blockmover.predict import TrainedModel, predict
+from blockmover.predict import length_sorted_chunks, outputs_of
 
 
 class TrainingError(RuntimeError):
@@ -89,28 +89,39 @@ def selection_score(metrics: dict[str, float], selection: str) -> float:
     )
 
 
-def evaluate_batch(member: TrainedModel, batch: Batch) -> dict[str, float]:
-    """The paper's five metrics of one model on a whole split."""
-    member.model.eval()
-    pred = predict([member], batch)
-    return compute_metrics(
-        batch.world.numpy(), batch.source.numpy(), pred.source, batch.target.numpy(), pred.target
-    )
-
-
 @torch.no_grad()
-def dev_loss(model, criterion, batch: Batch, cfg: Config, stage) -> float:
-    """The training objective, source_weight * L_src + L_tgt, on a whole split: eval mode, no noise.
+def score_split(model, criterion, batch: Batch, cfg: Config, stage) -> dict[str, float]:
+    """The paper's five metrics of one model on a whole split, and `loss`, the training objective
+    source_weight * L_src + L_tgt there (eval mode, no noise), from one pass of the model.
 
-    A sampling stage estimates L_N with its own generator (seeded by the run's seed), so scoring
+    The pass runs in `predict`'s length-sorted chunks, so the metrics are exactly what `predict`
+    and `evaluate` give for the model; `loss` is the chunks' losses weighted by their sizes. A
+    sampling stage estimates L_N with its own generator (seeded by the run's seed), so scoring
     dev neither draws from the training random stream nor differs between epochs by chance.
     """
     model.eval()
-    out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
-    src = build_source_loss(cfg.loss.source)(out, batch.source)
+    source_loss = build_source_loss(cfg.loss.source)
     generator = torch.Generator(device=batch.words.device).manual_seed(cfg.seed)
-    tgt = criterion(out, batch.target / BLOCK_LENGTH, stage, generator)
-    return (cfg.loss.source_weight * src + tgt["target_objective"]).item()
+    chunks = length_sorted_chunks(batch.lengths)
+    sources, targets, loss = [], [], 0.0
+    for rows in chunks:
+        sub = batch.index(rows)
+        out = model(sub.words, sub.lengths, sub.world, sub.block_mask)
+        src = source_loss(out, sub.source)
+        tgt = criterion(out, sub.target / BLOCK_LENGTH, stage, generator)
+        loss += (cfg.loss.source_weight * src + tgt["target_objective"]).item() * len(rows)
+        predicted = outputs_of(out, cfg.loss.target)
+        sources.append(predicted["source_probs"].argmax(-1))  # (C,)
+        targets.append(predicted["target"])  # (C, 3) block lengths
+    unsort = torch.argsort(torch.cat(chunks))
+    metrics = compute_metrics(
+        batch.world.cpu().numpy(),
+        batch.source.cpu().numpy(),
+        torch.cat(sources)[unsort].cpu().numpy(),
+        batch.target.cpu().numpy(),
+        torch.cat(targets)[unsort].cpu().numpy() * BLOCK_LENGTH,
+    )
+    return {**metrics, "loss": loss / len(batch)}
 
 
 def provenance(cfg: Config, device: torch.device) -> dict[str, Any]:
@@ -202,7 +213,6 @@ def train(
         generator.set_state(state["generator"])
     metrics_log = read_metrics(out_dir)[: resume.start_epoch]
     schedule = annealing_schedule(cfg.loss, cfg.train.epochs)
-    member = TrainedModel(out_dir, cfg, vocab, model, -1)
     meta = {"config": config_to_dict(cfg), "vocab": vocab.to_list()}
 
     bar = _progress() if progress else None
@@ -221,8 +231,7 @@ def train(
             losses = _train_epoch(
                 model, criterion, optimizer, train_batch, cfg, stage, generator, device
             )
-            dev = evaluate_batch(member, dev_batch)
-            dev["loss"] = dev_loss(model, criterion, dev_batch, cfg, stage)
+            dev = score_split(model, criterion, dev_batch, cfg, stage)
             eligible = stage == schedule[-1]  # a sampling model is chosen among sampling epochs
             score = selection_score(dev, cfg.train.selection)
             is_best = eligible and score < resume.best_score
