@@ -316,10 +316,10 @@ def reproduce_command(
     folders: mean ± std over seeds, the ensembles, the paper's numbers and
     95% bootstrap intervals over moves.
 
-    Time: a run takes 1-8 minutes on one core (non-joint is the longest), so
-    --seeds 8 (72 runs) took 2 h 03 min on an idle 2-core machine (longer when
+    Time: a run takes 1-5 minutes on one core (non-joint is the longest), so
+    --seeds 8 (72 runs) took 1 h 46 min on an idle 2-core machine (longer when
     busy, less with more cores). With every run trained it only scores them
-    (about 2 minutes).
+    (about 1-2 minutes).
     """
     from blockmover.reproduce import reproduce
 
