@@ -59,10 +59,11 @@ TABLE_CONFIGS = (
     "bisk-ffn",
     "bisk-rnn",
 )
-# The other configs, longest run first (measured seconds of one run, two runs sharing the 2-core
-# machine: non-joint ~370, sampling-vanilla 236, bisk-rnn 207, position-only 172, bisk-ffn ~95
-# with its large checkpoints, dual 91, last-hidden 69), so that each seed's short runs fill the
-# lanes last and the final run leaves the other lane idle for a minute at most.
+# The other configs, longest run first (seconds of epochs of one run in the README's 8-seed run,
+# two runs sharing the 2-core machine: non-joint 266, sampling-vanilla 216, bisk-rnn 210,
+# position-only 172, bisk-ffn 81 plus ~15 of its large checkpoints, dual 93, last-hidden 69), so
+# that each seed's short runs fill the lanes last and the final run leaves the other lane idle for
+# a minute at most.
 LONGEST_FIRST = (
     "non-joint",
     "sampling-vanilla",

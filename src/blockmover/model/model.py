@@ -10,7 +10,8 @@ first supplies the source, the second the reference and offset, so the summed lo
 on its own objective. Each computes only the attention roles it supplies (`roles`): the rest
 would reach no output and get no gradient, so skipping them changes the outputs and gradients
 only by float rounding (a test checks this; the smaller convolutions sum in another order) and
-makes a non-joint epoch about a fifth faster.
+makes a non-joint epoch about a fifth faster alone, more with two runs sharing the machine (466 s
+-> 266 s a run in the README's 8-seed `reproduce`).
 """
 
 from __future__ import annotations
@@ -103,7 +104,7 @@ class SourceTargetModel(nn.Module):
             reference_logits=_masked(attended.reference_scores, block_mask),  # (B, N)
             offset_mean=None if sentence is None else self.offset(sentence),  # (B, 3)
             block_positions=world / BLOCK_LENGTH,  # (B, N, 3) block lengths
-            offset_sentence=attended.sentence,
+            offset_sentence=sentence,
             source_word_weights=attended.source_word_weights,
             reference_word_weights=attended.reference_word_weights,
         )
