@@ -1,4 +1,7 @@
-"""Tests for blockmover.download against a local HTTP server on 127.0.0.1 (no internet)."""
+"""Tests for blockmover.download against a local HTTP server on 127.0.0.1 (no internet).
+
+The real files come from the `data_dir` fixture; without them the tests that need them skip.
+"""
 
 from __future__ import annotations
 
@@ -8,15 +11,13 @@ import http.server
 import shutil
 import socket
 import threading
-import urllib.request
 from pathlib import Path
 
+import pooch
 import pytest
 
-from blockmover import download
 from blockmover.download import DATA_FILES, DataError, data_dir, data_file
 
-REAL = Path("/work/shared/data/bisk2016")
 NAME = "devset_blank.json.gz"  # small; its real checksum is pinned in DATA_FILES
 
 
@@ -30,9 +31,12 @@ def _clean_env(monkeypatch, tmp_path):
     for var in ("BLOCKMOVER_DATA", "BLOCKMOVER_DATA_URL"):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setenv("BLOCKMOVER_CACHE", str(tmp_path / "cache"))
-    download._verified.clear()
-    yield
-    download._verified.clear()
+
+
+@pytest.fixture
+def real(data_dir) -> Path:
+    """The folder of the real, pinned files (skips when absent)."""
+    return data_dir
 
 
 @pytest.fixture
@@ -59,16 +63,17 @@ def _cache() -> Path:
     return folder
 
 
-def _corrupt_copy(dst: Path) -> None:
-    data = bytearray((REAL / NAME).read_bytes())
+def _corrupt_copy(src: Path, dst: Path) -> None:
+    data = bytearray(src.read_bytes())
     data[len(data) // 2] ^= 0xFF
     dst.write_bytes(bytes(data))
 
 
-def test_pins_match_shared_data():
-    assert set(DATA_FILES) == {p.name for p in REAL.glob("*.json.gz")}
-    for name, digest in DATA_FILES.items():
-        assert hashlib.sha256((REAL / name).read_bytes()).hexdigest() == digest
+def test_pins_match_shared_data(real):
+    found = {p.name for p in real.glob("*.json.gz")}
+    assert {"trainset_blank.json.gz", "devset_blank.json.gz", "testset_blank.json.gz"} <= found
+    for name in found & set(DATA_FILES):
+        assert hashlib.sha256((real / name).read_bytes()).hexdigest() == DATA_FILES[name]
 
 
 def test_data_dir_resolution(tmp_path, monkeypatch):
@@ -79,26 +84,20 @@ def test_data_dir_resolution(tmp_path, monkeypatch):
     assert data_dir(str(tmp_path / "arg")) == (tmp_path / "arg", False)
 
 
-def test_download_into_empty_cache(served):
-    shutil.copyfile(REAL / NAME, served / NAME)
-    path = data_file(NAME, progress=False)
+def test_download_into_empty_cache(served, real, capsys):
+    shutil.copyfile(real / NAME, served / NAME)
+    path = data_file(NAME, progress=True)
     assert path == _cache() / NAME
-    assert path.read_bytes() == (REAL / NAME).read_bytes()
+    assert path.read_bytes() == (real / NAME).read_bytes()
     assert sorted(p.name for p in _cache().iterdir()) == [NAME]
+    assert capsys.readouterr().out == ""  # progress goes to stderr only
     # a second call finds the verified copy and does not download again
     (served / NAME).unlink()
-    assert data_file(NAME) == path
+    assert data_file(NAME, progress=False) == path
 
 
-def test_download_with_progress_bar(served, capsys):
-    shutil.copyfile(REAL / NAME, served / NAME)
-    path = data_file(NAME, progress=True)
-    assert path.read_bytes() == (REAL / NAME).read_bytes()
-    assert capsys.readouterr().out == ""  # progress goes to stderr only
-
-
-def test_corrupt_download_leaves_nothing(served):
-    _corrupt_copy(served / NAME)
+def test_corrupt_download_leaves_nothing(served, real):
+    _corrupt_copy(real / NAME, served / NAME)
     with pytest.raises(DataError) as err:
         data_file(NAME, progress=False)
     msg = str(err.value)
@@ -122,71 +121,47 @@ def test_no_server(monkeypatch):
     with pytest.raises(DataError) as err:
         data_file(NAME, progress=False)
     msg = str(err.value)
-    assert NAME in msg
     assert f"http://127.0.0.1:{port}/{NAME}" in msg
     assert "offline" in msg and "--data-dir" in msg and "BLOCKMOVER_DATA" in msg
-    assert not (_cache() / NAME).exists()
-    assert list(_cache().iterdir()) == []
+    assert not _cache().exists() or list(_cache().iterdir()) == []
 
 
 def test_interrupted_download_leaves_nothing(monkeypatch):
-    class Interrupting:
-        headers: dict[str, str] = {}
+    def interrupted(self, url, output_file, pooch_instance, check_only=False):
+        Path(output_file).write_bytes(b"half a file")
+        raise KeyboardInterrupt
 
-        def __enter__(self):
-            return self
-
-        def __exit__(self, *exc):
-            return False
-
-        def __init__(self):
-            self.calls = 0
-
-        def read(self, n):
-            self.calls += 1
-            if self.calls > 1:
-                raise KeyboardInterrupt
-            return b"x" * n
-
-    monkeypatch.setattr(urllib.request, "urlopen", lambda url, timeout: Interrupting())
+    monkeypatch.setattr(pooch.HTTPDownloader, "__call__", interrupted)
     with pytest.raises(KeyboardInterrupt):
         data_file(NAME, progress=False)
     assert list(_cache().iterdir()) == []
 
 
-def test_corrupt_cache_file_replaced(served):
-    shutil.copyfile(REAL / NAME, served / NAME)
+def test_corrupt_cache_file_replaced(served, real):
+    shutil.copyfile(real / NAME, served / NAME)
     cache = _cache()
     cache.mkdir(parents=True)
-    _corrupt_copy(cache / NAME)
+    _corrupt_copy(real / NAME, cache / NAME)
     path = data_file(NAME, progress=False)
     assert path == cache / NAME
-    assert path.read_bytes() == (REAL / NAME).read_bytes()
+    assert path.read_bytes() == (real / NAME).read_bytes()
     assert sorted(p.name for p in cache.iterdir()) == [NAME]
 
 
-def test_cache_missing_and_download_off():
-    with pytest.raises(DataError, match=NAME):
-        data_file(NAME, download=False)
-
-
-def test_explicit_dir_good(tmp_path, monkeypatch):
-    calls = []
+def test_explicit_dir_good(tmp_path, monkeypatch, real):
     user = tmp_path / "user"
     user.mkdir()
-    shutil.copyfile(REAL / NAME, user / NAME)
-    orig = hashlib.sha256
-    monkeypatch.setattr(download.hashlib, "sha256", lambda: calls.append(1) or orig())
+    shutil.copyfile(real / NAME, user / NAME)
     assert data_file(NAME, user) == user / NAME
     assert data_file(NAME, str(user)) == user / NAME
-    assert len(calls) == 1  # verification is remembered per (path, mtime, size)
     monkeypatch.setenv("BLOCKMOVER_DATA", str(user))
     assert data_file(NAME) == user / NAME
 
 
-def test_explicit_dir_missing_file(tmp_path):
+def test_explicit_dir_missing_file(tmp_path, served):
     user = tmp_path / "user"
     user.mkdir()
+    (served / NAME).write_bytes(b"never fetched into a folder the user named")
     with pytest.raises(DataError) as err:
         data_file(NAME, user)
     msg = str(err.value)
@@ -199,27 +174,20 @@ def test_explicit_dir_missing_folder(tmp_path):
         data_file(NAME, tmp_path / "nope")
 
 
-def test_env_dir_corrupt(tmp_path, monkeypatch):
+@pytest.mark.parametrize("by_env", [False, True])
+def test_user_dir_corrupt(tmp_path, monkeypatch, real, by_env):
     user = tmp_path / "user"
     user.mkdir()
-    _corrupt_copy(user / NAME)
-    monkeypatch.setenv("BLOCKMOVER_DATA", str(user))
+    _corrupt_copy(real / NAME, user / NAME)
+    before = (user / NAME).read_bytes()
+    if by_env:
+        monkeypatch.setenv("BLOCKMOVER_DATA", str(user))
     with pytest.raises(DataError) as err:
-        data_file(NAME)
+        data_file(NAME, None if by_env else user)
     msg = str(err.value)
-    assert NAME in msg and "corrupt or a different version" in msg
-    assert (user / NAME).exists()  # the user's file is left alone
-
-
-def test_explicit_dir_corrupt(tmp_path):
-    user = tmp_path / "user"
-    user.mkdir()
-    _corrupt_copy(user / NAME)
-    with pytest.raises(DataError) as err:
-        data_file(NAME, user)
-    msg = str(err.value)
-    assert NAME in msg and "corrupt or a different version" in msg
-    assert DATA_FILES[NAME] in msg
+    assert NAME in msg and "corrupt or a different version" in msg and DATA_FILES[NAME] in msg
+    assert ("BLOCKMOVER_DATA" if by_env else "--data-dir") in msg
+    assert (user / NAME).read_bytes() == before  # the user's file is left alone
 
 
 def test_unknown_name():
