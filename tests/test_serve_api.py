@@ -9,10 +9,10 @@ import math
 import pytest
 from fastapi.testclient import TestClient
 
+from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT, TABLE_Y
 from blockmover.serve import MAX_BODY_BYTES, create_app
 
-SIDE = 0.1524
-TABLE_Y = 0.0762
+SIDE = BLOCK_LENGTH
 
 
 class FakePredictor:
@@ -46,7 +46,9 @@ class FakePredictor:
             "unknown_words": [w for w in instruction.split() if w.startswith("zz")],
             "source_word_weights": [[w, 1.0] for w in instruction.split()],
         }
-        if "fail:nan" in instruction:
+        if "fail:nan-extra" in instruction:
+            result["source_word_weights"][0][1] = math.inf
+        elif "fail:nan" in instruction:
             result["offset"] = [math.nan, 0.0, 0.0]
         return result
 
@@ -145,10 +147,11 @@ def test_predict_max_blocks_and_max_instruction_pass(client: TestClient) -> None
     assert r.status_code == 200, r.text
 
 
-def test_non_finite_output_becomes_null(client: TestClient) -> None:
-    r = client.post("/api/predict", json={"world": world(3), "instruction": "fail:nan"})
-    assert r.status_code == 200, r.text
-    assert r.json()["offset"][0] is None
+@pytest.mark.parametrize("where", ["fail:nan", "fail:nan-extra"])
+def test_non_finite_output_is_not_sent(client: TestClient, where: str) -> None:
+    """One policy for non-finite numbers: refused, never replaced by 0.0 or null."""
+    r = client.post("/api/predict", json={"world": world(3), "instruction": where})
+    assert_error(r, 503, "cannot be sent")
 
 
 # ---------------------------------------------------------------- bad requests
@@ -335,7 +338,14 @@ def test_predictor_unserialisable_answer_is_503(client: TestClient) -> None:
 def test_health(client: TestClient) -> None:
     r = client.get("/api/health")
     assert r.status_code == 200
-    assert r.json() == {"status": "ok", "max_blocks": 20, "splits": ["dev", "test"]}
+    assert r.json() == {
+        "status": "ok",
+        "max_blocks": 20,
+        "splits": ["dev", "test"],
+        "block_length": BLOCK_LENGTH,
+        "table_y": TABLE_Y,
+        "board_half_extent": BOARD_HALF_EXTENT,
+    }
 
 
 def test_page_and_static_files(client: TestClient) -> None:

@@ -16,12 +16,13 @@ from collections.abc import Iterator
 
 import pytest
 
+from blockmover.constants import BLOCK_LENGTH, TABLE_Y
 from blockmover.serve import create_app
 
 pytestmark = pytest.mark.browser
 
-SIDE = 0.1524
-TABLE_Y = 0.0762
+SIDE = BLOCK_LENGTH
+
 
 CHROMIUM_ARGS = [
     "--no-sandbox",

@@ -10,18 +10,16 @@ y height: 0.0762 on the table, +0.1524 per level), as in the Bisk et al. data.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from blockmover.constants import MAX_BLOCKS
 from blockmover.data import collate
 from blockmover.evaluate import load_runs
 from blockmover.predict import TrainedModel, predict
-
-MAX_BLOCKS = 20
 
 
 @dataclass
@@ -124,7 +122,8 @@ class DictPredictor:
 
 
 def _floats(values: np.ndarray) -> list[float]:
-    return [round(float(v), 6) if math.isfinite(v) else 0.0 for v in values]
+    """Rounded; a non-finite value stays as it is (the server refuses to send it)."""
+    return [round(float(v), 6) for v in values]
 
 
 def load(run_dirs: str | Path | list[str | Path], device: str | torch.device = "cpu") -> BlockMover:

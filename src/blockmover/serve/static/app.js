@@ -4,14 +4,13 @@
 
 (function () {
   const SVG_NS = "http://www.w3.org/2000/svg";
-  const SIDE = 0.1524;          // block side, metres
-  const HALF = SIDE / 2;
-  const TABLE_Y = 0.0762;       // y of a block standing on the table
-  const BOARD = 1.0;            // the board is [-BOARD, BOARD] in x and z
+  // The board's geometry comes from the server's /api/health (blockmover.constants): block side
+  // and table height in metres, and the board is [-BOARD, BOARD] in x and z.
+  let SIDE, HALF, TABLE_Y, BOARD;
   const STACK_SHIFT = 0.025;    // drawing offset per stack level, so lower blocks stay visible
 
   // A world to start from when the server has no scenes: 10 blocks, one stack of two.
-  const DEFAULT_WORLD = [
+  const defaultWorld = () => [
     [-0.6, TABLE_Y, 0.55], [-0.2, TABLE_Y, 0.6], [0.35, TABLE_Y, 0.5],
     [-0.55, TABLE_Y, -0.05], [0.0, TABLE_Y, 0.0], [0.0, TABLE_Y + SIDE, 0.0],
     [0.6, TABLE_Y, 0.05], [-0.35, TABLE_Y, -0.55], [0.2, TABLE_Y, -0.5], [0.65, TABLE_Y, -0.6],
@@ -19,7 +18,7 @@
   const DEFAULT_INSTRUCTION = "move the block on the far right to the left of the top block";
 
   const state = {
-    maxBlocks: 20,
+    maxBlocks: null,     // from /api/health
     world: [],           // [[x, y, z], ...] as sent to the server
     original: null,      // the loaded world, for Reset
     scene: null,         // the loaded example (with true_source / true_target), or null
@@ -110,8 +109,10 @@
   function drawGrid() {
     const g = svg("g", { id: "grid" }, board);
     svg("rect", { x: -BOARD, y: -BOARD, width: 2 * BOARD, height: 2 * BOARD, class: "board-bg" }, g);
-    for (let v = -1; v <= 1.0001; v += 0.25) {
-      const major = Math.abs(v) < 1e-9 || Math.abs(Math.abs(v) - 1) < 1e-9 || Math.abs(Math.abs(v) - 0.5) < 1e-9;
+    board.setAttribute("viewBox", `${-BOARD - 0.16} ${-BOARD - 0.12} ${2 * BOARD + 0.28} ${2 * BOARD + 0.3}`);
+    for (let k = -4; k <= 4; k++) {
+      const v = (k * BOARD) / 4;
+      const major = k % 2 === 0;
       const cls = Math.abs(v) < 1e-9 ? "grid axis" : major ? "grid major" : "grid";
       svg("line", { x1: v, y1: -BOARD, x2: v, y2: BOARD, class: cls }, g);
       svg("line", { x1: -BOARD, y1: v, x2: BOARD, y2: v, class: cls }, g);
@@ -473,14 +474,16 @@
   // ---------------------------------------------------------------- start
 
   async function start() {
-    drawGrid();
-    setWorld(DEFAULT_WORLD, null);
-    instructionBox.value = DEFAULT_INSTRUCTION;
     let splits = [];
     try {
       const health = await api("/api/health");
+      ({ block_length: SIDE, table_y: TABLE_Y, board_half_extent: BOARD } = health);
+      HALF = SIDE / 2;
       state.maxBlocks = health.max_blocks;
       splits = health.splits || [];
+      drawGrid();
+      setWorld(defaultWorld(), null);
+      instructionBox.value = DEFAULT_INSTRUCTION;
     } catch (err) {
       showError(err.message);
     }

@@ -1,0 +1,296 @@
+"""The demo app: FastAPI routes around a predictor, and the page in ``static/``.
+
+Routes:
+
+- ``GET /``: the page (plain HTML/JS/CSS that loads nothing from the network).
+- ``GET /api/health``: ``{"status": "ok", "max_blocks": N, "splits": [...]}`` and the board's
+  geometry from `blockmover.constants` (``block_length``, ``table_y``, ``board_half_extent``),
+  which the page draws with.
+- ``GET /api/scenes?split=dev``: ``{"split": "dev", "splits": [...], "ids": [...]}``.
+- ``GET /api/scenes/{split}/{index}``: one example ``{"id", "world", "instruction",
+  "true_source", "true_target", "split", "index"}``.
+- ``POST /api/predict`` with a `PredictRequest`: a `PredictResponse`.
+
+Every error answer is JSON ``{"error": "<readable message>"}``. FastAPI's defaults would answer
+422 to most of these; the page and scripts rely on: 400 malformed or non-strict JSON (NaN,
+Infinity) or bad UTF-8, 404 unknown route / split / index, 405 wrong method, 413 body over 64 KB,
+415 not ``application/json``, 422 a body that parses but is not a valid request (or a world the
+predictor rejects with ``ValueError``), 503 anything else the predictor raises or an answer that
+is not finite JSON (logged, never sent).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Awaitable, Callable, Mapping, MutableMapping, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+from fastapi import FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT, MAX_BLOCKS, TABLE_Y
+from blockmover.serve.schemas import PredictRequest, PredictResponse, check_world, describe_errors
+
+logger = logging.getLogger("blockmover.serve")
+
+STATIC_DIR = Path(__file__).resolve().parent / "static"
+MAX_BODY_BYTES = 64 * 1024
+JSON_ROUTES = ("/api/predict",)  # the routes that take a body
+
+# The page loads nothing from elsewhere; say so to the browser too.
+_SECURITY_HEADERS = [
+    (
+        b"content-security-policy",
+        b"default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; "
+        b"connect-src 'self'; object-src 'none'; base-uri 'none'; frame-ancestors 'none'",
+    ),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"no-referrer"),
+]
+
+Scope = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
+Send = Callable[[MutableMapping[str, Any]], Awaitable[None]]
+
+
+class Predictor(Protocol):
+    """What the app needs from a model: a block limit and one prediction per request."""
+
+    max_blocks: int
+
+    def predict(self, world: list[list[float]], instruction: str) -> dict:
+        """Return plain JSON types with at least `PredictResponse`'s fields; may raise
+        ``ValueError`` with a message for the user."""
+        ...
+
+
+class _ApiError(Exception):
+    """An answer ``{"error": message}`` with the given status."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status, self.message = status, message
+
+
+def _error(status: int, message: str) -> JSONResponse:
+    return JSONResponse({"error": message}, status_code=status)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not valid JSON")
+
+
+def _is_json(content_type: str | None) -> bool:
+    media = (content_type or "").split(";", 1)[0].strip().lower()
+    return media == "application/json" or (
+        media.startswith("application/") and media.endswith("+json")
+    )
+
+
+async def _strict_json_body(scope: Scope, receive: Receive, limit: int) -> bytes:
+    """The body of a JSON route, or an `_ApiError`: 415 not JSON, 413 over `limit` bytes
+    (refused by Content-Length before reading), 400 not strict UTF-8 JSON."""
+    headers = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope["headers"]}
+    if not _is_json(headers.get("content-type")):
+        raise _ApiError(415, "send the request as JSON (Content-Type: application/json)")
+    declared = headers.get("content-length")
+    if declared is not None and not declared.isdigit():
+        raise _ApiError(400, "Content-Length is not a number")
+    if declared is not None and int(declared) > limit:
+        raise _ApiError(413, f"request body is {declared} bytes; at most {limit} are accepted")
+    body = b""
+    while True:
+        message = await receive()
+        body += message.get("body", b"")
+        if len(body) > limit:
+            raise _ApiError(413, f"request body is over {limit} bytes")
+        if not message.get("more_body", False):
+            break
+    try:
+        json.loads(body.decode("utf-8"), parse_constant=_reject_constant)
+    except UnicodeDecodeError:
+        raise _ApiError(400, "request body is not UTF-8 text") from None
+    except RecursionError:
+        raise _ApiError(400, "request body is not valid JSON: nested too deeply") from None
+    except ValueError as exc:
+        raise _ApiError(400, f"request body is not valid JSON: {exc}") from None
+    return body
+
+
+class _GuardMiddleware:
+    """Pure ASGI middleware: security headers on every answer; the body of a JSON route checked
+    (`_strict_json_body`) before FastAPI parses it; a JSON 503 instead of a 500 page if anything
+    below raises before the answer has started."""
+
+    def __init__(self, app: Callable[[Scope, Receive, Send], Awaitable[None]]) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def send_with_headers(message: MutableMapping[str, Any]) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+                message["headers"] = list(message.get("headers", [])) + _SECURITY_HEADERS
+            await send(message)
+
+        if scope["method"] == "POST" and scope["path"] in JSON_ROUTES:
+            try:
+                body = await _strict_json_body(scope, receive, MAX_BODY_BYTES)
+            except _ApiError as exc:
+                await _error(exc.status, exc.message)(scope, receive, send_with_headers)
+                return
+            replayed = False
+
+            async def receive_body() -> MutableMapping[str, Any]:
+                nonlocal replayed
+                if replayed:
+                    return await receive()
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+
+            receive = receive_body
+        try:
+            await self.app(scope, receive, send_with_headers)
+        except Exception:
+            logger.exception("unhandled error on %s %s", scope.get("method"), scope.get("path"))
+            if started:
+                raise
+            response = _error(503, "the server hit an unexpected error; see its log")
+            await response(scope, receive, send_with_headers)
+
+
+def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None = None) -> FastAPI:
+    """Build the demo app around ``predictor``.
+
+    ``scenes`` maps a split name ("dev", "test") to examples ``{"id", "world", "instruction",
+    "true_source", "true_target"}`` that the page can load; ``None`` means the page starts from
+    its built-in world only.
+    """
+    scene_map: dict[str, list[dict]] = {str(k): list(v) for k, v in (scenes or {}).items()}
+    max_blocks = max(1, min(MAX_BLOCKS, int(getattr(predictor, "max_blocks", MAX_BLOCKS))))
+    predict_lock = threading.Lock()  # models are not assumed thread-safe
+
+    app = FastAPI(
+        title="blockmover demo",
+        summary="Which block to move, and where, from a free-form instruction.",
+        docs_url=None,  # the interactive docs pull scripts from a CDN
+        redoc_url=None,
+    )
+    app.add_middleware(_GuardMiddleware)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        message = exc.detail if isinstance(exc.detail, str) else "request failed"
+        if exc.status_code == 404 and message == "Not Found":
+            message = f"no such page: {request.url.path}"
+        elif exc.status_code == 405:
+            message = f"{request.method} is not allowed on {request.url.path}"
+        return JSONResponse({"error": message}, status_code=exc.status_code, headers=exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return _error(422, describe_errors(exc.errors()))
+
+    @app.exception_handler(_ApiError)
+    async def _api_error(request: Request, exc: _ApiError) -> JSONResponse:
+        return _error(exc.status, exc.message)
+
+    def _split(split: str) -> list[dict]:
+        if split not in scene_map:
+            available = ", ".join(scene_map) or "none"
+            raise _ApiError(404, f"unknown split {split!r}; available: {available}")
+        return scene_map[split]
+
+    @app.api_route("/", methods=["GET", "HEAD"], include_in_schema=False)
+    async def index() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+    @app.get("/api/health")
+    async def health() -> dict:
+        """Liveness, the block limit, the splits that can be loaded and the board's geometry."""
+        return {
+            "status": "ok",
+            "max_blocks": max_blocks,
+            "splits": list(scene_map),
+            "block_length": BLOCK_LENGTH,
+            "table_y": TABLE_Y,
+            "board_half_extent": BOARD_HALF_EXTENT,
+        }
+
+    @app.get("/api/scenes")
+    async def list_scenes(split: str | None = None) -> dict:
+        """Ids of one split's examples (the first split when none is named)."""
+        if split is None:
+            split = "dev" if "dev" in scene_map else next(iter(scene_map), None)
+        ids = [] if split is None else [str(s.get("id", i)) for i, s in enumerate(_split(split))]
+        return {"split": split, "splits": list(scene_map), "ids": ids}
+
+    @app.get("/api/scenes/{split}/{index}")
+    async def get_scene(split: str, index: int) -> dict:
+        """One example: its world, instruction and true source and target."""
+        examples = _split(split)
+        if not 0 <= index < len(examples):
+            raise _ApiError(
+                404, f"split {split!r} has {len(examples)} examples; index {index} is out of range"
+            )
+        return {"id": str(index), **examples[index], "split": split, "index": index}
+
+    def _predict_locked(world: list[list[float]], instruction: str) -> tuple[Any, float]:
+        with predict_lock:
+            start = time.perf_counter()
+            result = predictor.predict(world, instruction)
+            return result, (time.perf_counter() - start) * 1000.0
+
+    @app.post("/api/predict", response_model=PredictResponse)
+    async def predict(request: PredictRequest) -> JSONResponse:
+        """Predict the source block and the target position for one world and instruction."""
+        try:
+            check_world(request.world, max_blocks)
+        except ValueError as exc:
+            raise _ApiError(422, str(exc)) from None
+        try:
+            result, elapsed_ms = await run_in_threadpool(
+                _predict_locked, request.world, request.instruction
+            )
+        except ValueError as exc:
+            raise _ApiError(422, str(exc) or "the model cannot take this world") from None
+        except Exception:
+            logger.exception(
+                "predictor failed on %d blocks, %r", len(request.world), request.instruction
+            )
+            raise _ApiError(503, "the model failed on this request; see the server log") from None
+        try:
+            answer = PredictResponse.model_validate({**result, "elapsed_ms": round(elapsed_ms, 2)})
+            return JSONResponse(answer.model_dump())  # renders with allow_nan=False
+        except (TypeError, ValueError, ValidationError):
+            logger.exception("predictor gave an answer that is not finite JSON")
+            raise _ApiError(503, "the model gave an answer that cannot be sent") from None
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
+
+
+def run(
+    predictor: Predictor,
+    scenes: Mapping[str, Sequence[dict]] | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8000,
+) -> None:
+    """Serve the demo with uvicorn until interrupted."""
+    import uvicorn
+
+    uvicorn.run(create_app(predictor, scenes), host=host, port=port, log_level="info")
