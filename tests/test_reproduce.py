@@ -1,4 +1,4 @@
-"""`blockmover reproduce` on tiny models: tables, reuse, resume, failures; bootstrap; ensembles."""
+"""`blockmover reproduce` on tiny models: tables, reuse, resume, failures; ensembles."""
 
 from __future__ import annotations
 
@@ -14,9 +14,10 @@ from typer.testing import CliRunner
 
 from blockmover.cli import app
 from blockmover.config import config_to_dict, load_config
+from blockmover.metrics import bootstrap_moves
 from blockmover.model import build_model
 from blockmover.predict import TrainedModel, predict
-from blockmover.reproduce import bootstrap_moves, format_cell, mean_std, plan_runs, reproduce
+from blockmover.runner import plan_runs, reproduce
 
 TINY_TRAIN = [*TINY, "train.epochs=2", "train.batch_size=128"]
 runner = CliRunner()
@@ -86,11 +87,13 @@ def test_results_json_agrees_with_the_run_folders(reproduced):
     assert row["value"] == pytest.approx(np.mean(values))
     assert row["std"] == pytest.approx(np.std(values, ddof=1))
     assert row["seeds"] == [0, 1] and row["n_seeds"] == 2 and row["split"] == "test"
+    assert row["per_run"] == {"full-0": values[0], "full-1": values[1]}
     assert row["unit"] == "block lengths" and row["paper"] == 3.07
     assert row["ci95"] is not None and row["ci95_of"] == "full-0"
     assert by[(2, "full", "source_acc")]["unit"] == "fraction"
     ensemble = by[(2, "full-ensemble", "target_mean")]
     assert ensemble["std"] is None and ensemble["combine"] in ("mean", "median")
+    assert ensemble["per_run"] is None
     assert ensemble["combine"] == by[(1, "full-ensemble", "target_mean")]["combine"]  # from dev
     assert by[(1, "full", "target_mean")]["ci95"] is None  # intervals only on Table 2's headline
 
@@ -175,42 +178,6 @@ def test_evaluate_bootstrap_uses_the_same_intervals(reproduced, data_dir):
     assert line["source_acc_ci95"] == pytest.approx(list(expected["source_acc"]))
     assert line["target_mean_ci95"] == pytest.approx(list(expected["target_mean"]))
     assert line["target_mean_ci95"][0] <= line["target_mean"] <= line["target_mean_ci95"][1]
-
-
-def test_bootstrap_resamples_moves_not_examples():
-    # 80 moves of 9 instructions; within a move errors vary, but every move has the same ones
-    target = np.tile(np.arange(9, dtype=float), 80)
-    correct = np.tile(np.arange(9) < 5, 80)
-    moves = [(f"scene{m // 10}", m % 10) for m in range(80) for _ in range(9)]
-    errors = {"source_correct": correct, "target_error": target}
-    by_move = bootstrap_moves(errors, moves)
-    assert by_move["target_mean"] == pytest.approx((4.0, 4.0))
-    assert by_move["source_acc"] == pytest.approx((5 / 9, 5 / 9))
-    by_example = bootstrap_moves(errors, list(range(len(target))))
-    assert by_example["target_mean"][1] - by_example["target_mean"][0] > 0.2
-
-
-def test_bootstrap_interval_is_seeded_and_covers_the_estimate():
-    rng = np.random.default_rng(1)
-    move_error = rng.uniform(1, 6, 80)
-    target = np.repeat(move_error, 9) + rng.normal(0, 0.1, 720)
-    errors = {"source_correct": np.repeat(rng.random(80) < 0.5, 9), "target_error": target}
-    moves = np.repeat(np.arange(80), 9).tolist()
-    a, b = bootstrap_moves(errors, moves), bootstrap_moves(errors, moves)
-    assert a == b
-    lo, hi = a["target_mean"]
-    assert lo < target.mean() < hi and hi - lo > 0.3  # spread of the move means / sqrt(80)
-    assert bootstrap_moves(errors, moves, seed=1) != a
-
-
-def test_mean_std_and_cells():
-    mean, std = mean_std([0.50, 0.52, 0.54])
-    assert mean == pytest.approx(0.52) and std == pytest.approx(0.02)  # ddof=1
-    assert mean_std([3.0]) == (3.0, None)
-    assert format_cell("source_acc", 0.5234, 0.0112) == "52.3 ± 1.1%"
-    assert format_cell("source_acc", 0.561) == "56.1%"
-    assert format_cell("target_mean", 3.1234, 0.0456) == "3.12 ± 0.05"
-    assert format_cell("target_median", None) == "–"
 
 
 def test_median_combine_differs_from_mean_on_three_members():

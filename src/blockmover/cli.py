@@ -20,6 +20,7 @@ from rich.table import Table
 
 import blockmover
 from blockmover.config import ConfigError
+from blockmover.constants import METRIC_COLUMNS
 from blockmover.paper import published
 
 app = typer.Typer(
@@ -241,21 +242,14 @@ def evaluate(
         write_jsonl(errors, prediction_rows(result))
     intervals = {}
     if bootstrap:
-        from blockmover.reproduce import bootstrap_moves
+        from blockmover.metrics import bootstrap_moves
 
         moves = [(ex.scene, ex.start) for ex in result.examples]
         intervals = bootstrap_moves(result.errors, moves, resamples=bootstrap)
     m = result.metrics
     label = Path(run_dirs[0]).name if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
-    table = Table(
-        "",
-        "source acc",
-        "source median",
-        "source mean",
-        "target median",
-        "target mean",
-        title=f"{split} split, {len(result.examples)} instructions (distances in block lengths)",
-    )
+    title = f"{split} split, {len(result.examples)} instructions (distances in block lengths)"
+    table = Table("", *(c.replace("_", " ") for c in METRIC_COLUMNS), title=title)
     table.add_row(label, *_cells(m))
     name = members[0].config.name + ("-ensemble" if len(members) > 1 else "")
     paper = published(name, split)
@@ -321,7 +315,7 @@ def reproduce_command(
     busy, less with more cores). With every run trained it only scores them
     (about 1-2 minutes).
     """
-    from blockmover.reproduce import reproduce
+    from blockmover.runner import reproduce
 
     chosen = [c.strip() for c in configs.split(",") if c.strip()] if configs else None
     report = reproduce(
@@ -486,16 +480,10 @@ def scene_examples_for_page(data_dir) -> dict[str, list[dict]]:
 
 
 def _cells(row: dict) -> list[str]:
-    """The five metrics as table cells, in the paper's column order."""
+    """The five metrics as table cells, in the paper's column order, formatted as the tables."""
+    from blockmover.tables import cell
 
-    def fmt(key: str) -> str:
-        value = row.get(key)
-        if value is None:
-            return "-"
-        return f"{100 * value:.1f}%" if key == "source_acc" else f"{value:.2f}"
-
-    keys = ("source_acc", "source_median", "source_mean", "target_median", "target_mean")
-    return [fmt(k) for k in keys]
+    return [cell(key, row.get(key)) for key in METRIC_COLUMNS]
 
 
 if __name__ == "__main__":

@@ -59,7 +59,7 @@ def random_source_floor(examples: list[Example], seed: int = 0) -> dict[str, flo
 def floor_metrics(
     split: str, data_dir: str | Path | None = None, seed: int = 0
 ) -> dict[str, dict[str, float]]:
-    """Floor name -> its metrics on `split` (keys as in `metrics.METRIC_NAMES`, a subset each)."""
+    """Floor name -> its metrics on `split` (keys of `constants.METRIC_COLUMNS`, a subset each)."""
     examples = load_split(split, data_dir)
     return {
         "board-centre": centre_floor(examples),
