@@ -174,3 +174,22 @@ def test_console_script_help():
         [sys.executable, "-m", "blockmover.cli", "--help"], capture_output=True, text=True
     )
     assert result.returncode == 0 and "train" in result.stdout and "evaluate" in result.stdout
+
+
+def test_render_examples_and_curves(tiny_run, data_dir, tmp_path):
+    common = [str(tiny_run), "--split", "dev", "--data-dir", str(data_dir)]
+    one = runner.invoke(app, ["render", *common, "--index", "3", "-o", str(tmp_path / "a.png")])
+    assert one.exit_code == 0, one.output
+    assert (tmp_path / "a.png").stat().st_size > 0
+    worst = runner.invoke(app, ["render", *common, "--worst", "2", "-o", str(tmp_path / "w")])
+    assert worst.exit_code == 0, worst.output
+    assert [p.name.split("-")[:3] for p in sorted((tmp_path / "w").iterdir())] == [
+        ["worst", "00", "dev"],
+        ["worst", "01", "dev"],
+    ]
+    curves = runner.invoke(
+        app, ["render", str(tiny_run), "--curves", "-o", str(tmp_path / "c.svg")]
+    )
+    assert curves.exit_code == 0 and (tmp_path / "c.svg").exists()
+    bad = runner.invoke(app, ["render", *common, "--index", "999", "-o", str(tmp_path / "b.png")])
+    assert bad.exit_code == 2 and "--index 999" in bad.output

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
 from matplotlib.image import imread
 
 from blockmover import viz
+from blockmover.constants import BLOCK_LENGTH, TABLE_Y
 
-S = viz.BLOCK_SIDE
-T = 0.0762
+S = BLOCK_LENGTH
+T = TABLE_Y
 # Three blocks on the table, far apart.
 WORLD = np.array(
     [
@@ -164,8 +166,20 @@ def test_svg_written(tmp_path: Path) -> None:
     out = viz.render_example(
         tmp_path / "ex.svg", WORLD, "a very long instruction " * 20, world_after=WORLD, **_kwargs()
     )
-    text = out.read_text()
-    assert "<svg" in text
+    root = ElementTree.parse(out).getroot()
+    assert root.tag.endswith("svg") and (root.get("width"), root.get("height")) == (
+        "720pt",
+        "396pt",
+    )
+
+
+def test_legend_names_exactly_the_marks_drawn() -> None:
+    fig = viz.example_figure(STACK, "x", **{**_kwargs(), "reference_probs": [0.2, 0.5, 0.3]})
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    drawn = ["reference", "source", "true_source", "target", "true_target", "old_place", "level"]
+    assert labels == [viz.MARKS[k].label for k in drawn]
+    bare = viz.example_figure(WORLD, "x", source=1, true_source=1)  # true source == source
+    assert [t.get_text() for t in bare.legends[0].get_texts()] == ["predicted source"]
 
 
 @pytest.mark.parametrize("name", ["ex.pdf", "ex.jpg", "ex"])

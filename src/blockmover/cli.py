@@ -13,7 +13,6 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -402,41 +401,11 @@ def render(
         err.print(f"wrote {path}")
         return
     result = evaluate_members(members, split, data_dir)
-    error = result.errors["target_error"]
-    if worst or best:
-        order = np.argsort(-error if worst else error, kind="stable")[: worst or best]
-        output.mkdir(parents=True, exist_ok=True)
-        label = "worst" if worst else "best"
-        paths = [
-            _render_one(result, int(i), output / f"{label}-{rank:02d}-{split}-{i}.{image_format}")
-            for rank, i in enumerate(order)
-        ]
-    else:
-        paths = [_render_one(result, index or 0, output)]
+    paths = viz.render_split_examples(
+        result, split, output, index=index, worst=worst, best=best, image_format=image_format
+    )
     for path in paths:
         err.print(f"wrote {path}")
-
-
-def _render_one(result, i: int, path: Path) -> Path:
-    from blockmover import viz
-
-    if not 0 <= i < len(result.examples):
-        raise ValueError(f"--index {i} is outside 0..{len(result.examples) - 1}")
-    ex, pred = result.examples[i], result.prediction
-    verdict = "source correct" if result.errors["source_correct"][i] else "source wrong"
-    subtitle = f"{ex.scene} move {ex.start} note {ex.note}: {verdict}, target error {result.errors['target_error'][i]:.2f} blocks"
-    return viz.render_example(
-        path,
-        ex.world,
-        ex.instruction,
-        source=int(pred.source[i]),
-        source_probs=pred.source_probs[i, : len(ex.world)],
-        reference_probs=pred.reference_probs[i, : len(ex.world)],
-        target=pred.target[i],
-        true_source=ex.source,
-        true_target=ex.target,
-        subtitle=subtitle,
-    )
 
 
 @app.command()
@@ -453,30 +422,11 @@ def serve(
     """Serve an interactive page: load a dev/test scene or drag blocks, type, see the prediction."""
     from blockmover.api import BlockMover, DictPredictor
     from blockmover.evaluate import load_runs
-    from blockmover.serve import run
+    from blockmover.serve import run, scene_examples_for_page
 
     mover = BlockMover(load_runs(run_dirs, _device(device)))
     err.print(f"blockmover demo on http://{host}:{port}/  (Ctrl-C stops it)")
     run(DictPredictor(mover), scene_examples_for_page(data_dir), host=host, port=port)
-
-
-def scene_examples_for_page(data_dir) -> dict[str, list[dict]]:
-    """Dev and test examples in the form the page loads."""
-    from blockmover.data import load_split
-
-    return {
-        split: [
-            {
-                "id": f"{ex.scene}/{ex.start}/{ex.note}",
-                "world": ex.world.tolist(),
-                "instruction": ex.instruction,
-                "true_source": ex.source,
-                "true_target": ex.target.tolist(),
-            }
-            for ex in load_split(split, data_dir)
-        ]
-        for split in ("dev", "test")
-    }
 
 
 def _cells(row: dict) -> list[str]:

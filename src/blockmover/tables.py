@@ -251,14 +251,20 @@ def caption(
 
 def markdown_table(rows: list[RowResult], caption: str) -> str:
     """The rows as a markdown table under a caption line."""
-    titles = " | ".join(m.replace("_acc", " accuracy").replace("_", " ").capitalize() for m in METRIC_COLUMNS)
+    titles = " | ".join(
+        m.replace("_acc", " accuracy").replace("_", " ").capitalize() for m in METRIC_COLUMNS
+    )
     lines = [caption, "", f"| Model | n | {titles} |", "|---|---|---|---|---|---|---|"]
     for r in rows:
-        cells = [cell(m, r.values.get(m), r.std.get(m)) if m in r.values else "" for m in METRIC_COLUMNS]
+        cells = [
+            cell(m, r.values.get(m), r.std.get(m)) if m in r.values else "" for m in METRIC_COLUMNS
+        ]
         n = str(len(r.runs)) if r.runs else ""
         lines.append(f"| {r.row.label} | {n} | " + " | ".join(cells) + " |")
         if any(r.row.paper.get(m) is not None for m in r.row.columns):
-            paper = [cell(m, r.row.paper.get(m)) if m in r.row.columns else "" for m in METRIC_COLUMNS]
+            paper = [
+                cell(m, r.row.paper.get(m)) if m in r.row.columns else "" for m in METRIC_COLUMNS
+            ]
             lines.append("| *paper* | | " + " | ".join(paper) + " |")
         if r.ci95:
             ci = [format_interval(m, r.ci95.get(m)) for m in METRIC_COLUMNS]
@@ -316,13 +322,17 @@ def build_tables(
     for split, (number, rows) in TABLES.items():
         floors = scorer.floors(split) if any(not row.configs for row in rows) else {}
         results = [
-            floor_row(row, split, floors) if not row.configs else score_row(row, split, done, scorer)
+            floor_row(row, split, floors)
+            if not row.configs
+            else score_row(row, split, done, scorer)
             for row in rows
         ]
         results = [r for r in results if r is not None]
         scored = scorer.single(any_run, split) if any_run else None
         path = out_dir / f"table{number}.md"
-        write_text(path, markdown_table(results, caption(number, split, results, seeds, wall(), scored)))
+        write_text(
+            path, markdown_table(results, caption(number, split, results, seeds, wall(), scored))
+        )
         paths[f"table{number}"] = path
         records += result_records(results, number)
     paths["results"] = out_dir / "results.json"

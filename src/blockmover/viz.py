@@ -17,8 +17,9 @@ prediction easier to read:
   edge for higher levels, and the level number written in the block when it is above 1.
 
 Axes follow the data (see DESIGN.md, "The data"): x grows to the right, z grows towards the top
-of the image, y is height (0.0762 m on the table, +0.1524 m per stacked level).  The board is
-drawn as the square [-1, 1] m in x and z.
+of the image, y is height (`constants.TABLE_Y` on the table, +`BLOCK_LENGTH` per stacked level).  The board is
+drawn as the square of half side `constants.BOARD_HALF_EXTENT`.  Every mark (circles, crosses,
+outlines) is drawn from one table, `MARKS`, which also makes the legend.
 
 The pixel mapping is deterministic: figures have a fixed size, dpi and axes position, the axes
 limits are fixed and PNGs are saved without a tight bounding box, so :func:`data_to_pixel`
@@ -33,11 +34,13 @@ from __future__ import annotations
 import math
 import textwrap
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import matplotlib
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LinearSegmentedColormap
@@ -46,11 +49,12 @@ from matplotlib.legend_handler import HandlerPatch
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 
+from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT, TABLE_Y
+
 __all__ = [
-    "BLOCK_SIDE",
-    "BOARD_HALF",
     "EXAMPLE_DPI",
     "EXAMPLE_FIGSIZE",
+    "MARKS",
     "SOURCE_CIRCLE_RADIUS",
     "TRUE_SOURCE_CIRCLE_RADIUS",
     "data_to_pixel",
@@ -58,15 +62,10 @@ __all__ = [
     "example_figure",
     "render_curves",
     "render_example",
+    "render_split_examples",
     "stack_levels",
 ]
 
-BLOCK_SIDE = 0.1524
-"""Side of a block in metres."""
-TABLE_Y = 0.0762
-"""Height (y) of a block centre resting on the table."""
-BOARD_HALF = 1.0
-"""The board is drawn as the square [-BOARD_HALF, BOARD_HALF] m in x and z."""
 SOURCE_CIRCLE_RADIUS = 0.13
 """Radius (m) of the red circle around the predicted source (just outside the block corners)."""
 TRUE_SOURCE_CIRCLE_RADIUS = 0.165
@@ -79,10 +78,11 @@ EXAMPLE_DPI = 100
 
 PRED_COLOR = "#e41a1c"
 TRUE_COLOR = "#1a9a3a"
-GHOST_COLOR = "#7f7f7f"
 BOARD_COLOR = "#f3efe6"
 BOARD_EDGE = "#8c8577"
 REF_CMAP = LinearSegmentedColormap.from_list("blockmover_ref", ["#ffffff", "#ff8c00"])
+LEVEL_FILLS = ("#e6e6e6", "#bdbdbd", "#969696", "#737373", "#525252")  # no probabilities given
+LEVEL_EDGES = ("#606060", "#303030", "#000000")
 
 # Panel geometry of the example figure, in figure fractions.  Each board panel is a 3.8 x 3.8
 # inch square, so one metre is exactly 190 px at 100 dpi.
@@ -93,6 +93,40 @@ _WRAP = 80
 _MAX_TITLE_LINES = 3
 
 
+@dataclass(frozen=True)
+class Mark:
+    """How one kind of mark looks: a circle or square (`size` its radius or side, metres) or a
+    marker (`size` in points); `style` goes to matplotlib as it is."""
+
+    label: str
+    shape: str  # "circle", "square" or "marker"
+    size: float
+    style: dict[str, Any]
+
+    def artist(self, x: float = 0.0, z: float = 0.0, size: float | None = None) -> Artist:
+        """The mark at board point (x, z); `size` overrides the table's (legend handles)."""
+        size = self.size if size is None else size
+        if self.shape == "circle":
+            return Circle((x, z), size, **self.style, label=self.label)
+        if self.shape == "square":
+            return Rectangle(
+                (x - size / 2, z - size / 2), size, size, **self.style, label=self.label
+            )
+        return Line2D([x], [z], linestyle="none", markersize=size, **self.style, label=self.label)
+
+
+# In legend order.
+MARKS: dict[str, Mark] = {
+    "reference": Mark("reference prob. (shade ∝ P)", "square", 1.0, {"facecolor": REF_CMAP(1.0), "edgecolor": LEVEL_EDGES[0]}),
+    "source": Mark("predicted source", "circle", SOURCE_CIRCLE_RADIUS, {"fill": False, "edgecolor": PRED_COLOR, "linewidth": 2.5, "zorder": 7}),
+    "true_source": Mark("true source", "circle", TRUE_SOURCE_CIRCLE_RADIUS, {"fill": False, "edgecolor": TRUE_COLOR, "linewidth": 2.0, "linestyle": (0, (3.5, 2.0)), "zorder": 6}),
+    "target": Mark("predicted target", "marker", 13, {"marker": "x", "markeredgewidth": 3.0, "color": PRED_COLOR, "zorder": 9}),
+    "true_target": Mark("true target", "marker", 16, {"marker": "+", "markeredgewidth": 3.0, "color": TRUE_COLOR, "zorder": 8}),
+    "old_place": Mark("moved block's old place", "square", BLOCK_LENGTH, {"fill": False, "edgecolor": "#7f7f7f", "linewidth": 1.0, "linestyle": "--", "zorder": 1.5}),
+    "level": Mark("n = stack level", "square", 1.0, {"facecolor": LEVEL_FILLS[1], "edgecolor": LEVEL_EDGES[1], "linewidth": 1.5}),
+}  # fmt: skip
+
+
 # --------------------------------------------------------------------------------------------
 # helpers
 
@@ -100,7 +134,7 @@ _MAX_TITLE_LINES = 3
 def stack_levels(world: np.ndarray) -> np.ndarray:
     """Return each block's stack level (1 = on the table, 2 = on one block, ...) from its y."""
     w = _as_world(world)
-    return np.maximum(1, np.rint((w[:, 1] - TABLE_Y) / BLOCK_SIDE).astype(int) + 1)
+    return np.maximum(1, np.rint((w[:, 1] - TABLE_Y) / BLOCK_LENGTH).astype(int) + 1)
 
 
 def _as_world(world: Any, name: str = "world") -> np.ndarray:
@@ -154,25 +188,8 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return path
 
 
-def _level_fill(level: int) -> str:
-    """Grey fill used when no probabilities are given: darker for higher levels."""
-    shades = ["#e6e6e6", "#bdbdbd", "#969696", "#737373", "#525252"]
-    return shades[min(level, len(shades)) - 1]
-
-
-def _level_edge(level: int) -> tuple[str, float]:
-    edges = ["#606060", "#303030", "#000000"]
-    return edges[min(level, len(edges)) - 1], 0.8 + 0.7 * (level - 1)
-
-
 def _circle_legend_patch(
-    legend: Any,
-    orig_handle: Any,
-    xdescent: float,
-    ydescent: float,
-    width: float,
-    height: float,
-    fontsize: float,
+    legend, orig_handle, xdescent, ydescent, width, height, fontsize
 ) -> Circle:
     r = 0.45 * min(width, height) + 1.0
     return Circle((width / 2 - xdescent, height / 2 - ydescent), r)
@@ -192,11 +209,11 @@ def draw_board(
     true_source: int | None = None,
     true_target: np.ndarray | Sequence[float] | None = None,
     title: str | None = None,
-) -> None:
-    """Draw one world top-down on ``ax`` (x to the right, z up, board [-1, 1] m square).
+) -> list[str]:
+    """Draw one world top-down on ``ax`` (x to the right, z up) and return the `MARKS` drawn.
 
-    Blocks are squares of side 0.1524 m, drawn from the lowest to the highest so upper blocks
-    cover lower ones; each shows its stack level (darker edge, and darker fill when
+    Blocks are squares of side `BLOCK_LENGTH`, drawn from the lowest to the highest so upper
+    blocks cover lower ones; each shows its stack level (darker edge, and darker fill when
     ``block_probs`` is not given; the level number is written in blocks above level 1).
 
     Args:
@@ -224,123 +241,100 @@ def draw_board(
     src = None if source is None else _check_index(source, n, "source")
     tsrc = None if true_source is None else _check_index(true_source, n, "true_source")
 
-    ax.set_xlim(-BOARD_HALF, BOARD_HALF)
-    ax.set_ylim(-BOARD_HALF, BOARD_HALF)
+    half = BOARD_HALF_EXTENT
+    ax.set_xlim(-half, half)
+    ax.set_ylim(-half, half)
     ax.set_aspect("equal", adjustable="box")
     ax.set_xticks([])
     ax.set_yticks([])
     for spine in ax.spines.values():
         spine.set_visible(False)
-    ax.add_patch(
-        Rectangle(
-            (-BOARD_HALF, -BOARD_HALF),
-            2 * BOARD_HALF,
-            2 * BOARD_HALF,
-            facecolor=BOARD_COLOR,
-            edgecolor=BOARD_EDGE,
-            linewidth=1.2,
-            zorder=0,
-        )
-    )
+    ax.add_patch(Rectangle((-half, -half), 2 * half, 2 * half, facecolor=BOARD_COLOR, edgecolor=BOARD_EDGE, linewidth=1.2, zorder=0))  # fmt: skip
 
-    half = BLOCK_SIDE / 2
-    order = np.argsort(w[:, 1], kind="stable")
-    for rank, i in enumerate(order):
+    for rank, i in enumerate(np.argsort(w[:, 1], kind="stable")):
         x, _, z = w[i]
         lvl = int(levels[i])
-        face = REF_CMAP(float(probs[i])) if probs is not None else _level_fill(lvl)
-        edge, lw = _level_edge(lvl)
+        face = REF_CMAP(float(probs[i])) if probs is not None else LEVEL_FILLS[min(lvl, 5) - 1]
         zo = 2 + 0.01 * rank
-        ax.add_patch(
-            Rectangle(
-                (x - half, z - half),
-                BLOCK_SIDE,
-                BLOCK_SIDE,
-                facecolor=face,
-                edgecolor=edge,
-                linewidth=lw,
-                zorder=zo,
-            )
-        )
+        edge, width = LEVEL_EDGES[min(lvl, 3) - 1], 0.8 + 0.7 * (lvl - 1)
+        corner = (x - BLOCK_LENGTH / 2, z - BLOCK_LENGTH / 2)
+        ax.add_patch(Rectangle(corner, BLOCK_LENGTH, BLOCK_LENGTH, facecolor=face, edgecolor=edge, linewidth=width, zorder=zo))  # fmt: skip
         if lvl > 1:
             dark = probs is None and lvl >= 3
-            ax.text(
-                x,
-                z,
-                str(lvl),
-                ha="center",
-                va="center",
-                fontsize=8,
-                fontweight="bold",
-                color="white" if dark else "#202020",
-                zorder=zo + 0.005,
-            )
+            color = "white" if dark else "#202020"
+            ax.text(x, z, str(lvl), ha="center", va="center", fontsize=8, fontweight="bold", color=color, zorder=zo + 0.005)  # fmt: skip
 
-    if tsrc is not None and tsrc != src:
-        ax.add_patch(
-            Circle(
-                (w[tsrc, 0], w[tsrc, 2]),
-                TRUE_SOURCE_CIRCLE_RADIUS,
-                fill=False,
-                edgecolor=TRUE_COLOR,
-                linewidth=2.0,
-                linestyle=(0, (3.5, 2.0)),
-                zorder=6,
-            )
-        )
-    if src is not None:
-        ax.add_patch(
-            Circle(
-                (w[src, 0], w[src, 2]),
-                SOURCE_CIRCLE_RADIUS,
-                fill=False,
-                edgecolor=PRED_COLOR,
-                linewidth=2.5,
-                zorder=7,
-            )
-        )
-    if true_target is not None:
-        tt = _as_point(true_target, "true_target")
-        ax.plot(
-            [tt[0]],
-            [tt[2]],
-            linestyle="none",
-            marker="+",
-            markersize=16,
-            markeredgewidth=3.0,
-            color=TRUE_COLOR,
-            zorder=8,
-        )
-    if target is not None:
-        tp = _as_point(target, "target")
-        ax.plot(
-            [tp[0]],
-            [tp[2]],
-            linestyle="none",
-            marker="x",
-            markersize=13,
-            markeredgewidth=3.0,
-            color=PRED_COLOR,
-            zorder=9,
-        )
+    drawn = ["reference"] if probs is not None else []
+    points = {
+        "true_source": None if tsrc is None or tsrc == src else w[tsrc],
+        "source": None if src is None else w[src],
+        "true_target": None if true_target is None else _as_point(true_target, "true_target"),
+        "target": None if target is None else _as_point(target, "target"),
+    }
+    for key, point in points.items():
+        if point is not None:
+            _add(ax, MARKS[key].artist(point[0], point[2]))
+            drawn.append(key)
+    if (levels > 1).any():
+        drawn.append("level")
     if title:
         ax.set_title(title, fontsize=10.5, pad=4)
+    return drawn
+
+
+def _add(ax: Axes, artist: Artist) -> None:
+    if isinstance(artist, Line2D):
+        ax.add_line(artist)
+    else:
+        ax.add_patch(artist)
 
 
 def _after_world(
     world_before: np.ndarray, world_after: Any, source: int | None, target: Any
-) -> np.ndarray:
-    if world_after is not None:
-        wa = _as_world(world_after, "world_after")
-        if len(wa) != len(world_before):
-            raise ValueError(
-                f"world_after has {len(wa)} blocks but world_before has {len(world_before)}"
-            )
-        return wa
-    wa = world_before.copy()
-    if source is not None and target is not None:
-        wa[source] = _as_point(target, "target")
-    return wa
+) -> tuple[np.ndarray, int | None]:
+    """The after panel's world, and the block that moved (None if none did)."""
+    if world_after is None:
+        if source is None or target is None:
+            return world_before, None
+        moved = world_before.copy()
+        moved[source] = _as_point(target, "target")
+        return moved, source
+    wa = _as_world(world_after, "world_after")
+    if len(wa) != len(world_before):
+        raise ValueError(
+            f"world_after has {len(wa)} blocks but world_before has {len(world_before)}"
+        )
+    shift = np.linalg.norm(wa - world_before, axis=1)
+    return wa, int(np.argmax(shift)) if len(shift) and float(shift.max()) > 1e-6 else None
+
+
+def _title(fig: Figure, instruction: str, subtitle: str | None) -> None:
+    """The instruction, wrapped, over both panels, and the subtitle under it."""
+    lines = textwrap.wrap(" ".join(str(instruction).split()), width=_WRAP, max_lines=_MAX_TITLE_LINES, placeholder=" …") or [""]  # fmt: skip
+    top = 1.0 - 0.12 / EXAMPLE_FIGSIZE[1]
+    size = 12 if len(lines) < 3 else 11
+    fig.text(0.5, top, "\n".join(lines), ha="center", va="top", fontsize=size, linespacing=1.25)
+    if subtitle:
+        sub_y = top - (len(lines) * 1.25 * size + 4) / 72 / EXAMPLE_FIGSIZE[1]
+        fig.text(0.5, sub_y, subtitle, ha="center", va="top", fontsize=10, style="italic", color="#444444")  # fmt: skip
+
+
+def _legend(fig: Figure, drawn: set[str]) -> None:
+    """A legend of the marks drawn, from the same table that drew them (markers at 0.7 size)."""
+    handles = [mark.artist(size=1.0 if mark.shape != "marker" else None) for key, mark in MARKS.items() if key in drawn]  # fmt: skip
+    if handles:
+        fig.legend(
+            handles=handles,
+            loc="lower center",
+            bbox_to_anchor=(0.5, 0.0),
+            ncol=min(len(handles), 4),
+            fontsize=9,
+            frameon=False,
+            markerscale=0.7,
+            handler_map={Circle: HandlerPatch(patch_func=_circle_legend_patch)},
+            handlelength=1.6,
+            columnspacing=1.6,
+        )
 
 
 def example_figure(
@@ -366,183 +360,30 @@ def example_figure(
     wb = _as_world(world_before, "world_before")
     n = len(wb)
     src = None if source is None else _check_index(source, n, "source")
-    tsrc = None if true_source is None else _check_index(true_source, n, "true_source")
+    p_source = None
     if source_probs is not None:
         sp = np.asarray(source_probs, dtype=float).reshape(-1)
         if sp.shape != (n,):
             raise ValueError(f"source_probs must have one value per block ({n}), got {sp.shape}")
-        if src is None and n:
-            src = int(np.argmax(sp))
-    wa = _after_world(wb, world_after, src, target)
+        src = int(np.argmax(sp)) if src is None and n else src
+        p_source = None if src is None else float(sp[src])
+    wa, moved = _after_world(wb, world_after, src, target)
 
     fig = _new_figure(EXAMPLE_FIGSIZE, EXAMPLE_DPI)
     fw, fh = EXAMPLE_FIGSIZE
-    axes = [
-        fig.add_axes((left, _PANEL_BOTTOM, _PANEL_IN / fw, _PANEL_IN / fh)) for left in _PANEL_LEFTS
-    ]
-    ax_b, ax_a = axes
-
-    before_title = "before"
-    if src is not None and source_probs is not None:
-        before_title += f"  (P(source) = {float(np.asarray(source_probs)[src]):.2f})"
-    draw_board(
-        ax_b, wb, block_probs=reference_probs, source=src, true_source=tsrc, title=before_title
-    )
-    draw_board(ax_a, wa, target=target, true_target=true_target, title="after")
-    # The moved block's old place, outlined in the after panel.
-    moved = None
-    if world_after is None and src is not None and target is not None:
-        moved = src
-    elif world_after is not None:
-        disp = np.linalg.norm(wa - wb, axis=1)
-        if len(disp) and float(disp.max()) > 1e-6:
-            moved = int(np.argmax(disp))
+    ax_b, ax_a = (fig.add_axes((x, _PANEL_BOTTOM, _PANEL_IN / fw, _PANEL_IN / fh)) for x in _PANEL_LEFTS)  # fmt: skip
+    before = "before" + ("" if p_source is None else f"  (P(source) = {p_source:.2f})")
+    drawn = set(draw_board(ax_b, wb, block_probs=reference_probs, source=src, true_source=true_source, title=before))  # fmt: skip
+    drawn |= set(draw_board(ax_a, wa, target=target, true_target=true_target, title="after"))
     if moved is not None:
-        half = BLOCK_SIDE / 2
-        ax_a.add_patch(
-            Rectangle(
-                (wb[moved, 0] - half, wb[moved, 2] - half),
-                BLOCK_SIDE,
-                BLOCK_SIDE,
-                fill=False,
-                edgecolor=GHOST_COLOR,
-                linewidth=1.0,
-                linestyle="--",
-                zorder=1.5,
-            )
-        )
-
-    lines = textwrap.wrap(
-        " ".join(str(instruction).split()),
-        width=_WRAP,
-        max_lines=_MAX_TITLE_LINES,
-        placeholder=" …",
-    ) or [""]
-    top = 1.0 - 0.12 / fh
-    size = 12 if len(lines) < 3 else 11
-    fig.text(0.5, top, "\n".join(lines), ha="center", va="top", fontsize=size, linespacing=1.25)
-    if subtitle:
-        sub_y = top - (len(lines) * 1.25 * size + 4) / 72 / fh
-        fig.text(
-            0.5,
-            sub_y,
-            subtitle,
-            ha="center",
-            va="top",
-            fontsize=10,
-            style="italic",
-            color="#444444",
-        )
-
-    handles: list[Any] = []
-    if reference_probs is not None:
-        handles.append(
-            Rectangle(
-                (0, 0),
-                1,
-                1,
-                facecolor=REF_CMAP(1.0),
-                edgecolor="#606060",
-                label="reference prob. (shade ∝ P)",
-            )
-        )
-    if src is not None:
-        handles.append(
-            Circle(
-                (0, 0), 1, fill=False, edgecolor=PRED_COLOR, linewidth=2.5, label="predicted source"
-            )
-        )
-    if tsrc is not None and tsrc != src:
-        handles.append(
-            Circle(
-                (0, 0),
-                1,
-                fill=False,
-                edgecolor=TRUE_COLOR,
-                linewidth=2.0,
-                linestyle=(0, (3.5, 2.0)),
-                label="true source",
-            )
-        )
-    if target is not None:
-        handles.append(
-            Line2D(
-                [],
-                [],
-                linestyle="none",
-                marker="x",
-                markersize=9,
-                markeredgewidth=2.5,
-                color=PRED_COLOR,
-                label="predicted target",
-            )
-        )
-    if true_target is not None:
-        handles.append(
-            Line2D(
-                [],
-                [],
-                linestyle="none",
-                marker="+",
-                markersize=11,
-                markeredgewidth=2.5,
-                color=TRUE_COLOR,
-                label="true target",
-            )
-        )
-    if moved is not None:
-        handles.append(
-            Rectangle(
-                (0, 0),
-                1,
-                1,
-                fill=False,
-                edgecolor=GHOST_COLOR,
-                linestyle="--",
-                label="moved block's old place",
-            )
-        )
-    if bool((stack_levels(wb) > 1).any() or (stack_levels(wa) > 1).any()):
-        handles.append(
-            Rectangle(
-                (0, 0),
-                1,
-                1,
-                facecolor=_level_fill(2),
-                edgecolor="#303030",
-                linewidth=1.5,
-                label="n = stack level",
-            )
-        )
-    if handles:
-        fig.legend(
-            handles=handles,
-            loc="lower center",
-            bbox_to_anchor=(0.5, 0.0),
-            ncol=min(len(handles), 4),
-            fontsize=9,
-            frameon=False,
-            handler_map={Circle: HandlerPatch(patch_func=_circle_legend_patch)},
-            handlelength=1.6,
-            columnspacing=1.6,
-        )
+        ax_a.add_patch(MARKS["old_place"].artist(wb[moved, 0], wb[moved, 2]))
+        drawn.add("old_place")
+    _title(fig, instruction, subtitle)
+    _legend(fig, drawn)
     return fig
 
 
-def render_example(
-    path: str | Path,
-    world_before: np.ndarray | Sequence[Sequence[float]],
-    instruction: str,
-    *,
-    world_after: np.ndarray | Sequence[Sequence[float]] | None = None,
-    source: int | None = None,
-    source_probs: np.ndarray | Sequence[float] | None = None,
-    reference_probs: np.ndarray | Sequence[float] | None = None,
-    target: np.ndarray | Sequence[float] | None = None,
-    true_source: int | None = None,
-    true_target: np.ndarray | Sequence[float] | None = None,
-    subtitle: str | None = None,
-) -> Path:
+def render_example(path: str | Path, world_before: Any, instruction: str, **marks: Any) -> Path:
     """Render one example in the style of the paper's Figure 3 and save it to ``path``.
 
     Two panels side by side: *before* (``world_before`` shaded by ``reference_probs``, the
@@ -557,14 +398,9 @@ def render_example(
         path: output file; ``.png`` (1000 x 550 px, 10 x 5.5 in at 100 dpi) or ``.svg``.
         world_before: (N, 3) block centres at the start.
         instruction: the instruction text.
-        world_after: optional (N, 3) world after the move (e.g. the ground truth).
-        source: predicted source block index.
-        source_probs: optional (N,) source distribution (its value at the source is shown).
-        reference_probs: optional (N,) reference distribution, shading the before panel.
-        target: predicted target [x, y, z].
-        true_source: true source block index.
-        true_target: true target [x, y, z].
-        subtitle: optional second title line.
+        marks: the keyword arguments of :func:`example_figure`: ``world_after`` (N, 3),
+            ``source``, ``source_probs`` (N,), ``reference_probs`` (N,), ``target`` [x, y, z],
+            ``true_source``, ``true_target``, ``subtitle``.
 
     Returns:
         The path written.
@@ -574,19 +410,51 @@ def render_example(
     """
     path = Path(path)
     _format_for(path)  # fail before drawing
-    fig = example_figure(
-        world_before,
-        instruction,
-        world_after=world_after,
-        source=source,
-        source_probs=source_probs,
-        reference_probs=reference_probs,
-        target=target,
-        true_source=true_source,
-        true_target=true_target,
+    return _save(example_figure(world_before, instruction, **marks), path)
+
+
+def render_split_examples(
+    result: Any,
+    split: str,
+    output: Path,
+    *,
+    index: int | None = None,
+    worst: int | None = None,
+    best: int | None = None,
+    image_format: str = "png",
+) -> list[Path]:
+    """Pictures of a scored `split` (`evaluate.SplitResult`): example ``index`` into the file
+    ``output``, or the ``worst`` / ``best`` K by target error into the folder ``output``."""
+    if not (worst or best):
+        return [_render_scored(result, index or 0, output)]
+    error = result.errors["target_error"]
+    order = np.argsort(-error if worst else error, kind="stable")[: worst or best]
+    output.mkdir(parents=True, exist_ok=True)
+    label = "worst" if worst else "best"
+    return [
+        _render_scored(result, int(i), output / f"{label}-{rank:02d}-{split}-{i}.{image_format}")
+        for rank, i in enumerate(order)
+    ]
+
+
+def _render_scored(result: Any, i: int, path: Path) -> Path:
+    if not 0 <= i < len(result.examples):
+        raise ValueError(f"--index {i} is outside 0..{len(result.examples) - 1}")
+    ex, pred, errors = result.examples[i], result.prediction, result.errors
+    verdict = "source correct" if errors["source_correct"][i] else "source wrong"
+    subtitle = f"{ex.scene} move {ex.start} note {ex.note}: {verdict}, target error {errors['target_error'][i]:.2f} blocks"  # fmt: skip
+    return render_example(
+        path,
+        ex.world,
+        ex.instruction,
+        source=int(pred.source[i]),
+        source_probs=pred.source_probs[i, : len(ex.world)],
+        reference_probs=pred.reference_probs[i, : len(ex.world)],
+        target=pred.target[i],
+        true_source=ex.source,
+        true_target=ex.target,
         subtitle=subtitle,
     )
-    return _save(fig, path)
 
 
 def data_to_pixel(fig: Figure, ax: Axes, x: float, z: float) -> tuple[float, float]:

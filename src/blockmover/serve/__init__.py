@@ -4,7 +4,13 @@
 with uvicorn. The request and answer bodies are the pydantic models of `schemas.py`.
 """
 
-from blockmover.serve.app import MAX_BODY_BYTES, Predictor, create_app, run
+from blockmover.serve.app import (
+    MAX_BODY_BYTES,
+    Predictor,
+    create_app,
+    run,
+    scene_examples_for_page,
+)
 from blockmover.serve.schemas import MAX_INSTRUCTION_CHARS, PredictRequest, PredictResponse
 
 __all__ = [
@@ -15,4 +21,5 @@ __all__ = [
     "Predictor",
     "create_app",
     "run",
+    "scene_examples_for_page",
 ]

@@ -284,6 +284,25 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
     return app
 
 
+def scene_examples_for_page(data_dir: str | Path | None = None) -> dict[str, list[dict]]:
+    """Dev and test examples in the form the page loads."""
+    from blockmover.data import load_split
+
+    return {
+        split: [
+            {
+                "id": f"{ex.scene}/{ex.start}/{ex.note}",
+                "world": ex.world.tolist(),
+                "instruction": ex.instruction,
+                "true_source": ex.source,
+                "true_target": ex.target.tolist(),
+            }
+            for ex in load_split(split, data_dir)
+        ]
+        for split in ("dev", "test")
+    }
+
+
 def run(
     predictor: Predictor,
     scenes: Mapping[str, Sequence[dict]] | None = None,
