@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from blockmover import worlds
 from blockmover.constants import MAX_BLOCKS
 from blockmover.data import collate
 from blockmover.evaluate import load_runs
@@ -43,20 +44,9 @@ class Result:
 
 
 def check_world(world: object) -> np.ndarray:
-    """A list of [x, y, z] -> (N, 3) float array, or ValueError saying what is wrong."""
-    try:
-        array = np.asarray(world, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError("a world is a list of blocks [x, y, z] (numbers, metres)") from None
-    if array.ndim != 2 or array.shape[1] != 3:
-        raise ValueError(
-            f"a world is a list of blocks [x, y, z]; got an array of shape {array.shape}"
-        )
-    if not 1 <= len(array) <= MAX_BLOCKS:
-        raise ValueError(f"a world has 1 to {MAX_BLOCKS} blocks; got {len(array)}")
-    if not np.isfinite(array).all():
-        raise ValueError("block coordinates must be finite numbers")
-    return array
+    """A list of [x, y, z] -> (N, 3) float array, or `WorldError` (a ValueError) saying which
+    block and coordinate is wrong and what is allowed (`blockmover.worlds.check_world`)."""
+    return np.asarray(worlds.check_world(world), dtype=np.float64)
 
 
 class BlockMover:

@@ -1,7 +1,10 @@
 """The demo server's request and answer bodies, validated by pydantic.
 
-Non-finite numbers are refused both ways (``allow_inf_nan=False``): a request with one is a 422, a
-predictor answer with one is not sent (the app answers 503).
+The request's world goes through `blockmover.worlds.check_world`, the one world check the Python
+API and the CLI use too; its JSON schema states the same limits (1 to MAX_BLOCKS blocks of three
+numbers within `WORLD_LIMITS`), so that the published OpenAPI schema says exactly what the server
+accepts. Non-finite numbers are refused both ways: a request with one is a 422, a predictor answer
+with one is not sent (the app answers 503).
 """
 
 from __future__ import annotations
@@ -9,9 +12,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Annotated, Any
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema
 
 from blockmover.constants import MAX_BLOCKS, WORLD_LIMITS
+from blockmover.worlds import check_world
 
 MAX_INSTRUCTION_CHARS = 1000
 
@@ -20,28 +24,55 @@ Block = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 """One block's centre [x, y, z] in metres."""
 
 
-def check_world(world: list[list[float]], max_blocks: int = MAX_BLOCKS) -> list[list[float]]:
-    """The block count and each block's position within `constants.WORLD_LIMITS`."""
-    if not world:
-        raise ValueError(f"world is empty: give 1 to {max_blocks} blocks as [x, y, z]")
-    if len(world) > max_blocks:
-        raise ValueError(f"world has {len(world)} blocks; this model takes at most {max_blocks}")
-    low_y, high_y = WORLD_LIMITS["y"]
-    for i, (x, y, z) in enumerate(world):
-        for name, value in (("x", x), ("z", z)):
-            if abs(value) > WORLD_LIMITS[name]:
-                raise ValueError(
-                    f"block {i}: {name} = {value:g} is off the board "
-                    f"(|{name}| must be at most {WORLD_LIMITS[name]:g} m)"
-                )
-        if not low_y <= y <= high_y:
-            raise ValueError(
-                f"block {i}: y = {y:g} is out of range (height must be {low_y:g} to {high_y:g} m)"
-            )
-    return world
+def _axis_schema(axis: str) -> dict[str, Any]:
+    limit = WORLD_LIMITS[axis]
+    low, high = limit if isinstance(limit, tuple) else (-limit, limit)
+    return {"type": "number", "minimum": low, "maximum": high, "title": axis}
+
+
+WORLD_SCHEMA: dict[str, Any] = {
+    "type": "array",
+    "description": "1 to MAX_BLOCKS blocks [x, y, z], metres: |x|, |z| <= 3, 0 <= y <= 3.",
+    "minItems": 1,
+    "maxItems": MAX_BLOCKS,
+    "items": {
+        "type": "array",
+        "prefixItems": [_axis_schema(axis) for axis in "xyz"],
+        "items": False,
+        "minItems": 3,
+        "maxItems": 3,
+    },
+}
+
+World = Annotated[
+    list[list[float]],
+    PlainValidator(lambda value: check_world(value)),  # a lambda: pydantic would pass `info`
+    WithJsonSchema(WORLD_SCHEMA),
+]
+"""The request's world: validated by `check_world`, described by `WORLD_SCHEMA`."""
+
+# Exactly the characters str.strip() removes, spelled out so that every regex engine (Python's,
+# a schema fuzzer's, a JavaScript client's) reads the pattern alike; ECMA's \s differs.
+_SPACE = "".join(f"\\u{c:04x}" for c in range(0x10000) if chr(c).isspace())
+INSTRUCTION_SCHEMA: dict[str, Any] = {
+    "type": "string",
+    "description": "Free text: not blank, at most MAX_INSTRUCTION_CHARS characters once leading "
+    "and trailing whitespace is removed, valid Unicode (no lone surrogates).",
+    "pattern": (
+        f"^[{_SPACE}]*[^{_SPACE}]"
+        f"(?:[\\s\\S]{{0,{MAX_INSTRUCTION_CHARS - 2}}}[^{_SPACE}])?[{_SPACE}]*$"
+    ),
+}
 
 
 def _check_instruction(instruction: str) -> str:
+    for i, char in enumerate(instruction):
+        if "\ud800" <= char <= "\udfff":
+            raise ValueError(
+                f"instruction holds a lone surrogate (U+{ord(char):04X}) at character {i}, "
+                "which is not text: send valid Unicode (a character outside the basic plane is "
+                "one JSON escape pair, e.g. \\ud83d\\ude00)"
+            )
     instruction = instruction.strip()
     if not instruction:
         raise ValueError("instruction is empty: type what to do, e.g. 'move the top block left'")
@@ -58,8 +89,10 @@ class PredictRequest(BaseModel):
 
     model_config = ConfigDict(strict=True, extra="ignore", allow_inf_nan=False)
 
-    world: Annotated[list[Block], AfterValidator(check_world)]
-    instruction: Annotated[str, AfterValidator(_check_instruction)]
+    world: World
+    instruction: Annotated[
+        str, AfterValidator(_check_instruction), WithJsonSchema(INSTRUCTION_SCHEMA)
+    ]
 
 
 class PredictResponse(BaseModel):
@@ -78,11 +111,14 @@ class PredictResponse(BaseModel):
     elapsed_ms: Coordinate
 
 
-_COORDS = "xyz"
+class ErrorResponse(BaseModel):
+    """Every error answer: one readable line."""
+
+    error: str
 
 
 def describe_errors(errors: Sequence[Mapping[str, Any]]) -> str:
-    """Pydantic errors as one line a person can act on, e.g. 'block 3, y: ...'."""
+    """Pydantic errors as one line a person can act on, e.g. 'world: block 3, y = ...'."""
     parts = []
     for err in errors[:3]:
         loc = [p for p in err.get("loc", ()) if p not in ("body", "path", "query")]
@@ -90,16 +126,8 @@ def describe_errors(errors: Sequence[Mapping[str, Any]]) -> str:
         msg = msg.removeprefix("Value error, ")
         if not loc and kind in ("model_type", "model_attributes_type", "dict_type"):
             parts.append('send a JSON object {"world": [[x, y, z], ...], "instruction": "..."}')
-        elif len(loc) >= 2 and loc[0] == "world" and isinstance(loc[1], int):
-            where = f"block {loc[1]}"
-            if kind in ("too_short", "too_long"):
-                got = err.get("ctx", {}).get("actual_length", "?")
-                msg = f"expected 3 numbers [x, y, z], got {got}"
-            elif len(loc) >= 3 and isinstance(loc[2], int) and 0 <= loc[2] < 3:
-                where += f", {_COORDS[loc[2]]}"
-            parts.append(f"{where}: {msg}")
         elif loc and kind == "value_error":
-            parts.append(msg)  # our own messages already name the field
+            parts.append(msg)  # our own messages (the world check's, the instruction's) name it
         else:
             parts.append(f"{'.'.join(str(p) for p in loc)}: {msg}" if loc else msg)
     if len(errors) > 3:
