@@ -74,7 +74,7 @@ def time_server(members: list[TrainedModel]) -> dict:
     from blockmover.serve import create_app
 
     example = load_split("test")[0]
-    client = TestClient(create_app(DictPredictor(BlockMover(members))))
+    client = TestClient(create_app(DictPredictor(BlockMover(members))), base_url="http://localhost")
     body = {"world": example.world.tolist(), "instruction": example.instruction}
     client.post("/api/predict", json=body)
     times = []

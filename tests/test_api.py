@@ -94,7 +94,9 @@ def test_server_with_the_real_model():
 
     from blockmover.serve import create_app
 
-    client = TestClient(create_app(DictPredictor(_mover()), {"dev": []}))
+    client = TestClient(
+        create_app(DictPredictor(_mover()), {"dev": []}), base_url="http://localhost"
+    )
     good = client.post("/api/predict", json={"world": WORLD, "instruction": "move the left block"})
     assert good.status_code == 200 and len(good.json()["target"]) == 3
     for bad in (

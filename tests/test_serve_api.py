@@ -93,7 +93,7 @@ def predictor() -> FakePredictor:
 
 @pytest.fixture()
 def client(predictor: FakePredictor) -> TestClient:
-    return TestClient(create_app(predictor, SCENES))
+    return TestClient(create_app(predictor, SCENES), base_url="http://localhost")
 
 
 def assert_error(response, status: int, *fragments: str) -> str:
@@ -225,7 +225,7 @@ def test_bad_body(client: TestClient, predictor: FakePredictor, body, status, fr
 
 
 def test_predictor_block_limit_is_honoured() -> None:
-    client = TestClient(create_app(FakePredictor(max_blocks=5)))
+    client = TestClient(create_app(FakePredictor(max_blocks=5)), base_url="http://localhost")
     assert_error(
         client.post("/api/predict", json={"world": world(6), "instruction": "go"}),
         422,
@@ -236,7 +236,7 @@ def test_predictor_block_limit_is_honoured() -> None:
 
 
 def test_block_limit_never_above_20() -> None:
-    client = TestClient(create_app(FakePredictor(max_blocks=50)))
+    client = TestClient(create_app(FakePredictor(max_blocks=50)), base_url="http://localhost")
     assert client.get("/api/health").json()["max_blocks"] == 20
     assert_error(client.post("/api/predict", json={"world": world(21), "instruction": "go"}), 422)
 
@@ -387,7 +387,7 @@ def test_scene_item(client: TestClient) -> None:
 
 
 def test_no_scenes() -> None:
-    client = TestClient(create_app(FakePredictor()))
+    client = TestClient(create_app(FakePredictor()), base_url="http://localhost")
     assert client.get("/api/health").json()["splits"] == []
     assert client.get("/api/scenes").json() == {"split": None, "splits": [], "ids": []}
     assert_error(client.get("/api/scenes/dev/0"), 404, "unknown split")

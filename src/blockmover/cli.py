@@ -416,17 +416,43 @@ def serve(
         str, typer.Option("--host", help="Address to bind (loopback by default).")
     ] = "127.0.0.1",
     port: Annotated[int, typer.Option("--port", help="TCP port.")] = 8000,
+    allow_host: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--allow-host",
+            help="A host name clients may use besides localhost, 127.0.0.1, [::1] and --host "
+            "(repeatable); any other Host header gets 400, against DNS rebinding.",
+        ),
+    ] = None,
+    body_timeout: Annotated[
+        float,
+        typer.Option("--body-timeout", help="Seconds a request body may take to arrive (408)."),
+    ] = 10.0,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
     """Serve an interactive page: load a dev/test scene or drag blocks, type, see the prediction."""
     from blockmover.api import BlockMover, DictPredictor
     from blockmover.evaluate import load_runs
-    from blockmover.serve import run, scene_examples_for_page
+    from blockmover.serve import allowed_hosts, run, scene_examples_for_page
 
+    if not 0 < body_timeout < float("inf"):
+        raise ValueError(f"--body-timeout takes a number of seconds above 0, not {body_timeout}")
+    try:
+        hosts = allowed_hosts(host, allow_host or [])
+    except ValueError as e:
+        raise ValueError(f"--host/--allow-host: {e}") from None
     mover = BlockMover(load_runs(run_dirs, _device(device)))
     err.print(f"blockmover demo on http://{host}:{port}/  (Ctrl-C stops it)")
-    run(DictPredictor(mover), scene_examples_for_page(data_dir), host=host, port=port)
+    err.print(f"answering to the host names {', '.join(hosts)}", highlight=False, markup=False)
+    run(
+        DictPredictor(mover),
+        scene_examples_for_page(data_dir),
+        host=host,
+        port=port,
+        allow_hosts=hosts,
+        body_timeout=body_timeout,
+    )
 
 
 def _cells(row: dict) -> list[str]:

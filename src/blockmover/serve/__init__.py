@@ -5,8 +5,11 @@ with uvicorn. The request and answer bodies are the pydantic models of `schemas.
 """
 
 from blockmover.serve.app import (
+    BODY_TIMEOUT,
+    LOOPBACK_HOSTS,
     MAX_BODY_BYTES,
     Predictor,
+    allowed_hosts,
     create_app,
     run,
     scene_examples_for_page,
@@ -14,11 +17,14 @@ from blockmover.serve.app import (
 from blockmover.serve.schemas import MAX_INSTRUCTION_CHARS, PredictRequest, PredictResponse
 
 __all__ = [
+    "BODY_TIMEOUT",
+    "LOOPBACK_HOSTS",
     "MAX_BODY_BYTES",
     "MAX_INSTRUCTION_CHARS",
     "PredictRequest",
     "PredictResponse",
     "Predictor",
+    "allowed_hosts",
     "create_app",
     "run",
     "scene_examples_for_page",

@@ -11,21 +11,35 @@ Routes:
   "true_source", "true_target", "split", "index"}``.
 - ``POST /api/predict`` with a `PredictRequest`: a `PredictResponse`.
 
-Every error answer is JSON ``{"error": "<readable message>"}``. FastAPI's defaults would answer
-422 to most of these; the page and scripts rely on: 400 malformed or non-strict JSON (NaN,
-Infinity) or bad UTF-8, 404 unknown route / split / index, 405 wrong method, 413 body over 64 KB,
-415 not ``application/json``, 422 a body that parses but is not a valid request (or a world the
-predictor rejects with ``ValueError``), 503 anything else the predictor raises or an answer that
-is not finite JSON (logged, never sent).
+Every error answer is JSON ``{"error": "<readable message>"}``, and the OpenAPI schema
+(``/openapi.json``) lists each of them. FastAPI's defaults would answer 422 to most of these; the
+page and scripts rely on: 400 malformed or non-strict JSON (NaN, Infinity), bad UTF-8, or a
+``Host`` header this server does not answer to; 404 unknown route / split / index; 405 wrong
+method; 408 a body that does not arrive within the body timeout (10 s by default); 413 body over
+64 KB; 415 not ``application/json``; 422 a body that parses but is not a valid request (the world
+check of `blockmover.worlds`, the instruction's rules, or a world the predictor rejects with
+``ValueError``); 503 anything else the predictor raises or an answer that is not finite JSON
+(logged, never sent).
+
+The ``Host`` check closes DNS rebinding (a page on another site whose name is made to resolve to
+127.0.0.1 would otherwise talk to this server as if it were the user): only the loopback names
+``localhost``, ``127.0.0.1`` and ``[::1]`` (any port) are answered, plus the names `create_app` is
+given (``serve`` adds a non-loopback ``--host`` and each ``--allow-host``).
+
+An instruction holding a lone UTF-16 surrogate (JSON ``"\\ud800"``) is a 422 naming it rather than
+text silently changed: such a string is not Unicode text, and the answer echoes the words.
 """
 
 from __future__ import annotations
 
+import asyncio
+import ipaddress
 import json
 import logging
+import re
 import threading
 import time
-from collections.abc import Awaitable, Callable, Mapping, MutableMapping, Sequence
+from collections.abc import Awaitable, Callable, Iterable, Mapping, MutableMapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -38,12 +52,20 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT, MAX_BLOCKS, TABLE_Y
-from blockmover.serve.schemas import PredictRequest, PredictResponse, check_world, describe_errors
+from blockmover.serve.schemas import (
+    ErrorResponse,
+    PredictRequest,
+    PredictResponse,
+    describe_errors,
+)
+from blockmover.worlds import check_world
 
 logger = logging.getLogger("blockmover.serve")
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 MAX_BODY_BYTES = 64 * 1024
+BODY_TIMEOUT = 10.0  # seconds for the whole body of a request to arrive
+LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "[::1]")
 JSON_ROUTES = ("/api/predict",)  # the routes that take a body
 
 # The page loads nothing from elsewhere; say so to the browser too.
@@ -76,13 +98,66 @@ class Predictor(Protocol):
 class _ApiError(Exception):
     """An answer ``{"error": message}`` with the given status."""
 
-    def __init__(self, status: int, message: str) -> None:
+    def __init__(self, status: int, message: str, close: bool = False) -> None:
         super().__init__(message)
-        self.status, self.message = status, message
+        self.status, self.message, self.close = status, message, close
 
 
-def _error(status: int, message: str) -> JSONResponse:
-    return JSONResponse({"error": message}, status_code=status)
+class _ClientGone(Exception):
+    """The client closed the connection before its body arrived: nobody is left to answer."""
+
+
+class _ErrorJSON(JSONResponse):
+    """ASCII JSON: a message quoting what a client sent always encodes."""
+
+    def render(self, content: Any) -> bytes:
+        return json.dumps(content, ensure_ascii=True, separators=(",", ":")).encode("ascii")
+
+
+def _error(status: int, message: str, close: bool = False) -> JSONResponse:
+    # close: the rest of the body was never read, so the connection cannot carry another request.
+    headers = {"connection": "close"} if close else None
+    return _ErrorJSON({"error": message}, status_code=status, headers=headers)
+
+
+_HOST_NAME = re.compile(r"[a-z0-9_]([a-z0-9_-]*[a-z0-9_])?(\.[a-z0-9_]([a-z0-9_-]*[a-z0-9_])?)*")
+
+
+def host_name(name: str) -> str:
+    """A host name or IP address as the ``Host`` header spells it: lower case, no trailing dot,
+    an IPv6 address in brackets. ValueError if it is not one (a port, a scheme, a path)."""
+    text = name.strip().lower().removesuffix(".")
+    try:
+        address = ipaddress.ip_address(text.removeprefix("[").removesuffix("]"))
+    except ValueError:
+        if _HOST_NAME.fullmatch(text):
+            return text
+        raise ValueError(
+            f"{name!r} is not a host name or IP address; give one without a scheme, port or "
+            "path, e.g. demo.example.org or 192.168.1.20"
+        ) from None
+    return f"[{address}]" if address.version == 6 else str(address)
+
+
+def allowed_hosts(bind: str = "127.0.0.1", extra: Iterable[str] = ()) -> tuple[str, ...]:
+    """The ``Host`` names a server bound to ``bind`` answers to: the loopback names, ``bind``
+    itself unless it is a wildcard (0.0.0.0, ::, which no client types), and ``extra``."""
+    names = list(LOOPBACK_HOSTS)
+    if bind.strip() not in ("", "0.0.0.0", "::", "[::]"):
+        names.append(host_name(bind))
+    names += [host_name(name) for name in extra]
+    return tuple(dict.fromkeys(names))
+
+
+_HOST_HEADER = re.compile(r"(\[[0-9a-f:.]*\]|[^:\[\]]*)(?::[0-9]*)?")
+
+
+def _request_host(header: str) -> str:
+    """The name part of a ``Host`` header value (``[::1]:8000`` -> ``[::1]``); a value that is
+    not NAME[:PORT] comes back whole, which no allowed name equals."""
+    header = header.strip().lower()
+    match = _HOST_HEADER.fullmatch(header)
+    return match.group(1).removesuffix(".") if match else header
 
 
 def _reject_constant(name: str) -> float:
@@ -96,23 +171,39 @@ def _is_json(content_type: str | None) -> bool:
     )
 
 
-async def _strict_json_body(scope: Scope, receive: Receive, limit: int) -> bytes:
+async def _strict_json_body(
+    headers: Mapping[str, str], receive: Receive, limit: int, timeout: float
+) -> bytes:
     """The body of a JSON route, or an `_ApiError`: 415 not JSON, 413 over `limit` bytes
-    (refused by Content-Length before reading), 400 not strict UTF-8 JSON."""
-    headers = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope["headers"]}
+    (refused by Content-Length before reading), 408 not all there within `timeout` seconds,
+    400 not strict UTF-8 JSON; `_ClientGone` if the client leaves first."""
     if not _is_json(headers.get("content-type")):
         raise _ApiError(415, "send the request as JSON (Content-Type: application/json)")
     declared = headers.get("content-length")
     if declared is not None and not declared.isdigit():
-        raise _ApiError(400, "Content-Length is not a number")
+        raise _ApiError(400, "Content-Length is not a number", close=True)
     if declared is not None and int(declared) > limit:
-        raise _ApiError(413, f"request body is {declared} bytes; at most {limit} are accepted")
+        raise _ApiError(
+            413, f"request body is {declared} bytes; at most {limit} are accepted", close=True
+        )
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
     body = b""
     while True:
-        message = await receive()
+        try:
+            message = await asyncio.wait_for(receive(), max(0.0, deadline - loop.time()))
+        except asyncio.TimeoutError:
+            raise _ApiError(
+                408,
+                f"request body did not arrive within {timeout:g} s "
+                f"({len(body)} of {declared or 'an unknown number of'} bytes came)",
+                close=True,
+            ) from None
+        if message["type"] == "http.disconnect":
+            raise _ClientGone
         body += message.get("body", b"")
         if len(body) > limit:
-            raise _ApiError(413, f"request body is over {limit} bytes")
+            raise _ApiError(413, f"request body is over {limit} bytes", close=True)
         if not message.get("more_body", False):
             break
     try:
@@ -127,12 +218,19 @@ async def _strict_json_body(scope: Scope, receive: Receive, limit: int) -> bytes
 
 
 class _GuardMiddleware:
-    """Pure ASGI middleware: security headers on every answer; the body of a JSON route checked
-    (`_strict_json_body`) before FastAPI parses it; a JSON 503 instead of a 500 page if anything
-    below raises before the answer has started."""
+    """Pure ASGI middleware: the ``Host`` check (400); security headers on every answer; the body
+    of a JSON route read within a time limit and checked (`_strict_json_body`) before FastAPI
+    parses it; a JSON 503 instead of a 500 page if anything below raises before the answer has
+    started."""
 
-    def __init__(self, app: Callable[[Scope, Receive, Send], Awaitable[None]]) -> None:
-        self.app = app
+    def __init__(
+        self,
+        app: Callable[[Scope, Receive, Send], Awaitable[None]],
+        hosts: Sequence[str] = LOOPBACK_HOSTS,
+        body_timeout: float = BODY_TIMEOUT,
+    ) -> None:
+        self.app, self.hosts, self.body_timeout = app, frozenset(hosts), body_timeout
+        self.hosts_text = ", ".join(hosts)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -147,11 +245,27 @@ class _GuardMiddleware:
                 message["headers"] = list(message.get("headers", [])) + _SECURITY_HEADERS
             await send(message)
 
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
+        host = _request_host(headers.get("host", ""))
+        if host not in self.hosts:
+            shown = headers.get("host", "")[:100]
+            message = (
+                f"this server does not answer to the Host {shown!r}; it answers to "
+                f"{self.hosts_text} (start it with --allow-host NAME to add a name)"
+                if shown
+                else "the request has no Host header"
+            )
+            await _error(400, message)(scope, receive, send_with_headers)
+            return
         if scope["method"] == "POST" and scope["path"] in JSON_ROUTES:
             try:
-                body = await _strict_json_body(scope, receive, MAX_BODY_BYTES)
+                body = await _strict_json_body(headers, receive, MAX_BODY_BYTES, self.body_timeout)
+            except _ClientGone:
+                logger.info("client left before sending its whole body")
+                return
             except _ApiError as exc:
-                await _error(exc.status, exc.message)(scope, receive, send_with_headers)
+                response = _error(exc.status, exc.message, close=exc.close)
+                await response(scope, receive, send_with_headers)
                 return
             replayed = False
 
@@ -173,13 +287,38 @@ class _GuardMiddleware:
             await response(scope, receive, send_with_headers)
 
 
-def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None = None) -> FastAPI:
+_ANSWERS = {
+    400: "Malformed or non-strict JSON, bad UTF-8, or a Host this server does not answer to",
+    404: "No such route, split or example",
+    408: "The request body did not arrive within the body timeout",
+    413: "The request body is over 64 KB",
+    415: "The request body is not application/json",
+    422: "A well-formed body that is not a valid request (the message says which field)",
+    503: "The model failed, or gave an answer that cannot be sent",
+}
+
+
+def _answers(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI entries for the error answers a route gives: all are `ErrorResponse`."""
+    return {s: {"model": ErrorResponse, "description": _ANSWERS[s]} for s in statuses}
+
+
+def create_app(
+    predictor: Predictor,
+    scenes: Mapping[str, Sequence[dict]] | None = None,
+    *,
+    hosts: Sequence[str] = LOOPBACK_HOSTS,
+    body_timeout: float = BODY_TIMEOUT,
+) -> FastAPI:
     """Build the demo app around ``predictor``.
 
     ``scenes`` maps a split name ("dev", "test") to examples ``{"id", "world", "instruction",
     "true_source", "true_target"}`` that the page can load; ``None`` means the page starts from
-    its built-in world only.
+    its built-in world only. ``hosts``: the ``Host`` names answered (`allowed_hosts` builds them
+    from a bind address); ``body_timeout``: seconds a request body may take to arrive.
     """
+    if not body_timeout > 0:
+        raise ValueError(f"the body timeout is a number of seconds above 0, not {body_timeout}")
     scene_map: dict[str, list[dict]] = {str(k): list(v) for k, v in (scenes or {}).items()}
     max_blocks = max(1, min(MAX_BLOCKS, int(getattr(predictor, "max_blocks", MAX_BLOCKS))))
     predict_lock = threading.Lock()  # models are not assumed thread-safe
@@ -190,7 +329,9 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
         docs_url=None,  # the interactive docs pull scripts from a CDN
         redoc_url=None,
     )
-    app.add_middleware(_GuardMiddleware)
+    app.add_middleware(
+        _GuardMiddleware, hosts=[host_name(h) for h in hosts], body_timeout=body_timeout
+    )
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -199,7 +340,9 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
             message = f"no such page: {request.url.path}"
         elif exc.status_code == 405:
             message = f"{request.method} is not allowed on {request.url.path}"
-        return JSONResponse({"error": message}, status_code=exc.status_code, headers=exc.headers)
+        response = _error(exc.status_code, message)
+        response.headers.update(exc.headers or {})
+        return response
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -219,7 +362,7 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
     async def index() -> FileResponse:
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
-    @app.get("/api/health")
+    @app.get("/api/health", responses=_answers(400))
     async def health() -> dict:
         """Liveness, the block limit, the splits that can be loaded and the board's geometry."""
         return {
@@ -231,7 +374,7 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
             "board_half_extent": BOARD_HALF_EXTENT,
         }
 
-    @app.get("/api/scenes")
+    @app.get("/api/scenes", responses=_answers(400, 404, 422))
     async def list_scenes(split: str | None = None) -> dict:
         """Ids of one split's examples (the first split when none is named)."""
         if split is None:
@@ -239,7 +382,7 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
         ids = [] if split is None else [str(s.get("id", i)) for i, s in enumerate(_split(split))]
         return {"split": split, "splits": list(scene_map), "ids": ids}
 
-    @app.get("/api/scenes/{split}/{index}")
+    @app.get("/api/scenes/{split}/{index}", responses=_answers(400, 404, 422))
     async def get_scene(split: str, index: int) -> dict:
         """One example: its world, instruction and true source and target."""
         examples = _split(split)
@@ -255,7 +398,11 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
             result = predictor.predict(world, instruction)
             return result, (time.perf_counter() - start) * 1000.0
 
-    @app.post("/api/predict", response_model=PredictResponse)
+    @app.post(
+        "/api/predict",
+        response_model=PredictResponse,
+        responses=_answers(400, 408, 413, 415, 422, 503),
+    )
     async def predict(request: PredictRequest) -> JSONResponse:
         """Predict the source block and the target position for one world and instruction."""
         try:
@@ -281,6 +428,18 @@ def create_app(predictor: Predictor, scenes: Mapping[str, Sequence[dict]] | None
             raise _ApiError(503, "the model gave an answer that cannot be sent") from None
 
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        """FastAPI's schema, with the world's block limit this predictor takes."""
+        if app.openapi_schema is None:
+            schema = default_openapi()
+            world = schema["components"]["schemas"]["PredictRequest"]["properties"]["world"]
+            world["maxItems"] = max_blocks
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 
@@ -308,8 +467,15 @@ def run(
     scenes: Mapping[str, Sequence[dict]] | None = None,
     host: str = "127.0.0.1",
     port: int = 8000,
+    *,
+    allow_hosts: Iterable[str] = (),
+    body_timeout: float = BODY_TIMEOUT,
 ) -> None:
-    """Serve the demo with uvicorn until interrupted."""
+    """Serve the demo with uvicorn until interrupted; `allowed_hosts(host, allow_hosts)` are the
+    ``Host`` names it answers to."""
     import uvicorn
 
-    uvicorn.run(create_app(predictor, scenes), host=host, port=port, log_level="info")
+    app = create_app(
+        predictor, scenes, hosts=allowed_hosts(host, allow_hosts), body_timeout=body_timeout
+    )
+    uvicorn.run(app, host=host, port=port, log_level="info")
