@@ -186,10 +186,10 @@ def predict_command(
     """Predict a split into a JSONL file, or one world + instruction(s) as JSON lines."""
     from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
 
-    members = load_runs(run_dirs, _device(device))
     if split is not None:
         if output is None:
             raise ValueError("--split needs --output FILE.jsonl")
+        members = load_runs(run_dirs, _device(device))
         result = evaluate_members(members, split, data_dir)
         write_jsonl(output, prediction_rows(result))
         err.print(f"wrote {len(result.examples)} predictions to {output}")
@@ -199,15 +199,33 @@ def predict_command(
     from blockmover.api import BlockMover
     from blockmover.worlds import read_world
 
-    mover = BlockMover(members)
+    # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks = read_world(world, scene, state)
-    texts = (
-        [line for line in sys.stdin.read().splitlines() if line.strip()]
-        if instruction == "-"
-        else [instruction]
-    )
+    texts = _read_instructions(instruction)
+    mover = BlockMover(load_runs(run_dirs, _device(device)))
     for result in mover.predict_many([blocks] * len(texts), texts):
         typer.echo(json.dumps(result.to_dict()))
+
+
+def _read_instructions(instruction: str) -> list[str]:
+    """`--instruction TEXT`, or with '-' one instruction per non-blank line of stdin."""
+    if instruction != "-":
+        if not instruction.strip():
+            raise ValueError(
+                "--instruction is empty: type what to do, e.g. 'move the left block up'"
+            )
+        return [instruction]
+    try:
+        text = sys.stdin.read()
+    except UnicodeDecodeError:
+        raise ValueError("--instruction -: stdin is not UTF-8 text") from None
+    texts = [line for line in text.splitlines() if line.strip()]
+    if not texts:
+        raise ValueError(
+            "--instruction - read no instruction: stdin was empty or blank; "
+            "give one instruction per line, e.g. echo 'move the left block up' | blockmover predict ..."
+        )
+    return texts
 
 
 @app.command()
