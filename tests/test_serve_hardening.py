@@ -1,6 +1,6 @@
 """The demo server against hostile or careless clients, in process: bad bodies and text, the
-Host check against DNS rebinding, an OpenAPI schema that says exactly what the server answers,
-and a Schemathesis fuzz of it. (A real `serve` on loopback: test_serve_live.py.)"""
+Host check against DNS rebinding, and an OpenAPI schema that says exactly what the server
+answers. (A Schemathesis fuzz of it: test_serve_fuzz.py; a real `serve`: test_serve_live.py.)"""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import json
 
 import pytest
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, settings
 from test_serve_api import SCENES, FakePredictor, assert_error
 
 from blockmover.constants import MAX_BLOCKS, TABLE_Y, WORLD_LIMITS
@@ -400,29 +399,3 @@ def test_schema_and_server_agree(client, openapi, world_, instruction, valid: bo
     assert _request_validator(openapi).is_valid(body) is valid
     status = client.post("/api/predict", json=body).status_code
     assert status == (200 if valid else 422)
-
-
-# ---------------------------------------------------------------- OpenAPI fuzz
-
-
-def _fuzzed_app():
-    # Schemathesis's in-process client sends Host: testserver: the name this server allows.
-    return create_app(FakePredictor(), SCENES, hosts=[*LOOPBACK_HOSTS, "testserver"])
-
-
-schemathesis = pytest.importorskip("schemathesis")
-fuzz_schema = schemathesis.openapi.from_asgi("/openapi.json", _fuzzed_app())
-
-
-@fuzz_schema.include(path="/api/predict").parametrize()
-@settings(max_examples=120, deadline=None, suppress_health_check=list(HealthCheck))
-def test_fuzz_predict(case) -> None:
-    """No 5xx, every answer's status and body in the schema, valid data accepted, invalid data
-    refused (Schemathesis's default checks, positive and negative cases)."""
-    case.call_and_validate()
-
-
-@fuzz_schema.include(path_regex="^/api/(health|scenes)").parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
-def test_fuzz_read_routes(case) -> None:
-    case.call_and_validate()
