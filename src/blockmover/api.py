@@ -17,11 +17,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from blockmover.constants import MAX_BLOCKS
 from blockmover.data import collate
+from blockmover.errors import InputError
 from blockmover.evaluate import load_runs
 from blockmover.predict import TrainedModel, predict
 
-MAX_BLOCKS = 20
+__all__ = ["MAX_BLOCKS", "BlockMover", "DictPredictor", "Result", "check_world", "load"]
 
 
 @dataclass
@@ -45,19 +47,20 @@ class Result:
 
 
 def check_world(world: object) -> np.ndarray:
-    """A list of [x, y, z] -> (N, 3) float array, or ValueError saying what is wrong."""
+    """A list of [x, y, z] -> (N, 3) float array, or InputError (a ValueError) saying what is
+    wrong."""
     try:
         array = np.asarray(world, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError("a world is a list of blocks [x, y, z] (numbers, metres)") from None
+        raise InputError("a world is a list of blocks [x, y, z] (numbers, metres)") from None
     if array.ndim != 2 or array.shape[1] != 3:
-        raise ValueError(
+        raise InputError(
             f"a world is a list of blocks [x, y, z]; got an array of shape {array.shape}"
         )
     if not 1 <= len(array) <= MAX_BLOCKS:
-        raise ValueError(f"a world has 1 to {MAX_BLOCKS} blocks; got {len(array)}")
+        raise InputError(f"a world has 1 to {MAX_BLOCKS} blocks; got {len(array)}")
     if not np.isfinite(array).all():
-        raise ValueError("block coordinates must be finite numbers")
+        raise InputError("block coordinates must be finite numbers")
     return array
 
 
@@ -79,21 +82,25 @@ class BlockMover:
     ) -> list[Result]:
         """Batched: one forward pass per member for all the instructions."""
         if len(worlds) != len(instructions):
-            raise ValueError(f"{len(worlds)} worlds but {len(instructions)} instructions")
+            raise InputError(f"{len(worlds)} worlds but {len(instructions)} instructions")
         arrays = [check_world(w) for w in worlds]
         for text in instructions:
             if not isinstance(text, str) or not text.strip():
-                raise ValueError("an instruction is a non-empty string")
+                raise InputError("an instruction is a non-empty string")
         batch = collate(arrays, [self.vocab.encode(t) for t in instructions])
         pred = predict(self.members, batch)
         results = []
         for i, (array, text) in enumerate(zip(arrays, instructions, strict=True)):
             n, words = len(array), self.vocab.tokens(text)
             weights = {}
-            if pred.source_word_weights is not None:
+            source_weights, reference_weights = (
+                pred.source_word_weights,
+                pred.reference_word_weights,
+            )
+            if source_weights is not None and reference_weights is not None:
                 weights = {
-                    "source_word_weights": _floats(pred.source_word_weights[i, : len(words)]),
-                    "reference_word_weights": _floats(pred.reference_word_weights[i, : len(words)]),
+                    "source_word_weights": _floats(source_weights[i, : len(words)]),
+                    "reference_word_weights": _floats(reference_weights[i, : len(words)]),
                 }
             results.append(
                 Result(

@@ -12,16 +12,20 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
+
+from blockmover.errors import CheckpointError
 
 BEST, LAST, STATE, METRICS = "best.safetensors", "last.safetensors", "state.pt", "metrics.jsonl"
 
 
-def atomic_write(path: Path, write) -> None:
+def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
     """Call `write(tmp_path)` then rename onto `path`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -38,7 +42,13 @@ def write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
-def save_weights(path: Path, module: torch.nn.Module, metadata: dict[str, Any]) -> None:
+class HasWeights(Protocol):
+    """A module, or anything else with its state dict (every `model.ModelFamily`)."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+
+def save_weights(path: Path, module: HasWeights, metadata: dict[str, Any]) -> None:
     """Weights as safetensors; metadata values are JSON-encoded strings."""
     tensors = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
     meta = {k: json.dumps(v) for k, v in metadata.items()}
@@ -46,10 +56,15 @@ def save_weights(path: Path, module: torch.nn.Module, metadata: dict[str, Any]) 
 
 
 def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """(state dict, metadata) from a safetensors file."""
-    with safe_open(str(path), framework="pt") as handle:
-        meta = {k: json.loads(v) for k, v in (handle.metadata() or {}).items()}
-    return load_file(str(path)), meta
+    """(state dict, metadata) from a safetensors file; CheckpointError names an unreadable one."""
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            meta = {k: json.loads(v) for k, v in (handle.metadata() or {}).items()}
+        return load_file(str(path)), meta
+    except (OSError, SafetensorError, json.JSONDecodeError) as err:
+        raise CheckpointError(
+            f"{path}: cannot read it as a blockmover weights file ({err}); train the run again"
+        ) from None
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
@@ -57,7 +72,12 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
 
 
 def load_state(path: Path) -> dict[str, Any]:
-    return torch.load(path, weights_only=True)
+    try:
+        return torch.load(path, weights_only=True)  # type: ignore[no-any-return]
+    except (OSError, RuntimeError, EOFError) as err:
+        raise CheckpointError(
+            f"{path}: cannot read this resume state ({err}); delete the run folder to start over"
+        ) from None
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, Any]]:

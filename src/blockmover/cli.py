@@ -1,7 +1,8 @@
 """The `blockmover` command line. Every command has `--help`.
 
-Errors a user can fix (bad data folder, unknown config key, missing run) end the command with
-one message on stderr and exit code 2, never a traceback. Progress goes to stderr; results and
+Errors a user can fix (bad data folder, unknown config key, missing run: every
+`blockmover.errors.BlockmoverError`) end the command with one line `error: ...` on stderr and
+exit code 2, never a traceback; anything else is a bug and keeps its traceback. Progress goes to stderr; results and
 JSON go to stdout.
 """
 
@@ -19,7 +20,8 @@ from rich.console import Console
 from rich.table import Table
 
 import blockmover
-from blockmover.config import ConfigError
+from blockmover.config import choices_help
+from blockmover.errors import BlockmoverError, DataError, InputError
 from blockmover.paper import published
 
 app = typer.Typer(
@@ -52,21 +54,13 @@ def _user_errors(command):
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
-        from blockmover.download import DataError
-        from blockmover.predict import RunError
-        from blockmover.train import TrainingError
-
         try:
             return command(*args, **kwargs)
-        except (
-            DataError,
-            ConfigError,
-            RunError,
-            TrainingError,
-            ValueError,
-            FileNotFoundError,
-        ) as e:
-            err.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        except (BlockmoverError, FileNotFoundError) as e:
+            message = str(e)
+            if isinstance(e, DataError) and "--data-dir" not in message:
+                message += " (give the data folder with --data-dir DIR)"
+            err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             err.print("interrupted; run the same command again to resume where it stopped")
@@ -81,9 +75,9 @@ def _device(device: str | None) -> str:
     if device is None:
         return "cuda" if torch.cuda.is_available() else "cpu"
     if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
-        raise ValueError(f"--device takes cpu or cuda, not '{device}'")
+        raise InputError(f"--device takes cpu or cuda, not '{device}'")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(
+        raise InputError(
             "--device cuda asked for, but torch sees no CUDA device here; use --device cpu"
         )
     return device
@@ -131,7 +125,12 @@ def train(
     ] = "full",
     seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
     overrides: Annotated[
-        list[str] | None, typer.Option("--set", help="Override, e.g. train.epochs=10 (repeatable).")
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Override, e.g. train.epochs=10 (repeatable). `blockmover configs` lists the "
+            f"keys; the choices are {choices_help()}.",
+        ),
     ] = None,
     data_dir: DataDir = None,
     device: Device = None,
@@ -189,13 +188,13 @@ def predict_command(
     members = load_runs(run_dirs, _device(device))
     if split is not None:
         if output is None:
-            raise ValueError("--split needs --output FILE.jsonl")
+            raise InputError("--split needs --output FILE.jsonl")
         result = evaluate_members(members, split, data_dir)
         write_jsonl(output, prediction_rows(result))
         err.print(f"wrote {len(result.examples)} predictions to {output}")
         return
     if instruction is None:
-        raise ValueError("give --split S --output FILE, or --world/--scene with --instruction")
+        raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
     from blockmover.api import BlockMover
     from blockmover.worlds import read_world
 
@@ -206,8 +205,8 @@ def predict_command(
         if instruction == "-"
         else [instruction]
     )
-    for result in mover.predict_many([blocks] * len(texts), texts):
-        typer.echo(json.dumps(result.to_dict()))
+    for answer in mover.predict_many([blocks] * len(texts), texts):
+        typer.echo(json.dumps(answer.to_dict()))
 
 
 @app.command()
@@ -234,7 +233,7 @@ def evaluate(
     from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
 
     if bootstrap is not None and bootstrap < 1:
-        raise ValueError("--bootstrap takes a number of resamples, at least 1")
+        raise InputError("--bootstrap takes a number of resamples, at least 1")
     members = load_runs(run_dirs, _device(device))
     result = evaluate_members(members, split, data_dir)
     if errors:
@@ -316,10 +315,9 @@ def reproduce_command(
     folders: mean ± std over seeds, the ensembles, the paper's numbers and
     95% bootstrap intervals over moves.
 
-    Time: a run takes 1-5 minutes on one core (non-joint is the longest), so
-    --seeds 8 (72 runs) took 1 h 46 min on an idle 2-core machine (longer when
-    busy, less with more cores). With every run trained it only scores them
-    (about 1-2 minutes).
+    Time: each run takes minutes on one core, so --seeds 8 (72 runs) takes
+    hours on a small machine (README "Tables 1 and 2" has a measured one).
+    With every run trained it only scores them.
     """
     from blockmover.reproduce import reproduce
 
@@ -382,7 +380,7 @@ def render(
 
         rows = read_metrics(run_dirs[0])
         if not rows:
-            raise ValueError(f"{run_dirs[0]} has no metrics.jsonl yet; train it first")
+            raise InputError(f"{run_dirs[0]} has no metrics.jsonl yet; train it first")
         err.print(f"wrote {viz.render_curves(output, rows)}")
         return
     from blockmover.evaluate import evaluate_members, load_runs
@@ -393,7 +391,7 @@ def render(
         from blockmover.worlds import read_world
 
         if not instruction:
-            raise ValueError("--world needs --instruction")
+            raise InputError("--world needs --instruction")
         blocks = read_world(world)
         r = BlockMover(members).predict(blocks, instruction)
         path = viz.render_example(
@@ -427,7 +425,7 @@ def _render_one(result, i: int, path: Path) -> Path:
     from blockmover import viz
 
     if not 0 <= i < len(result.examples):
-        raise ValueError(f"--index {i} is outside 0..{len(result.examples) - 1}")
+        raise InputError(f"--index {i} is outside 0..{len(result.examples) - 1}")
     ex, pred = result.examples[i], result.prediction
     verdict = "source correct" if result.errors["source_correct"][i] else "source wrong"
     subtitle = f"{ex.scene} move {ex.start} note {ex.note}: {verdict}, target error {result.errors['target_error'][i]:.2f} blocks"

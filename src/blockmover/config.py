@@ -4,31 +4,142 @@ Defaults follow "Training Details" of Tan & Bansal (2018). Where the paper is si
 is ours (chosen on the dev split) and the field's comment says so. A shipped config
 (`configs/*.yaml`) holds only its differences from these defaults. Unknown keys are rejected
 with the list of valid ones.
+
+Every choice between variants is a string-valued enum (`Choice`): the YAML files and saved
+configs hold the plain strings (`attention: last-hidden`), the loader turns them into members and
+refuses any other value when the config loads, naming the valid ones. Each registry (attention
+modules, model families, losses, selection scores) is a dict keyed by its enum, so adding a
+variant is one member here plus one registry entry.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from enum import Enum
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, get_type_hints
 
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from blockmover.constants import BOARD_HALF_EXTENT
+from blockmover.errors import ConfigError
 
-class ConfigError(ValueError):
-    """A config name, file, key or value that cannot be used; the message says what to do."""
+__all__ = [
+    "Attention",
+    "Choice",
+    "Config",
+    "ConfigError",
+    "Features",
+    "GlobalNoise",
+    "LossConfig",
+    "ModelConfig",
+    "ModelKind",
+    "Selection",
+    "SourceLoss",
+    "TargetLoss",
+    "TrainConfig",
+    "config_from_dict",
+    "config_to_dict",
+    "load_config",
+    "save_config",
+    "shipped_configs",
+]
+
+C = TypeVar("C", bound="Choice")
+
+
+class Choice(str, Enum):
+    """A config choice: compares, hashes, prints and serialises as its string value."""
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
+
+    @classmethod
+    def names(cls) -> list[str]:
+        """The valid values, in declaration order."""
+        return [str(member.value) for member in cls]
+
+    @classmethod
+    def parse(cls: type[C], value: object, key: str) -> C:
+        """The member whose value is `value`, or ConfigError naming `key` and the valid values."""
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            try:
+                return cls(value)
+            except ValueError:
+                pass
+        raise ConfigError(f"{key} cannot be {value!r}: use one of {', '.join(cls.names())}")
+
+
+class ModelKind(Choice):
+    """`model.kind`: the model family (`model.registry.MODELS`)."""
+
+    SOURCE_TARGET = "source-target"  # the paper's model (joint or non-joint)
+    BISK_FFN = "bisk-ffn"  # Bisk et al. 2016's End-to-End FFN (`model/baselines.py`)
+    BISK_RNN = "bisk-rnn"  # and their End-to-End RNN
+
+
+class Attention(Choice):
+    """`model.attention` (section "Bilinear Attention Modules"; `model.attention.ATTENTION`)."""
+
+    CNN = "cnn"
+    LAST_HIDDEN = "last-hidden"
+    DUAL = "dual"
+
+
+class Features(Choice):
+    """`model.features` (`features.FEATURE_SETS`)."""
+
+    ALL = "all"  # coordinates + 4 corners + 4 edges + stack flag
+    POSITION = "position"  # coordinates only
+
+
+class TargetLoss(Choice):
+    """`loss.target` (section "Inference: Sampling vs Expectation"): the training loss of the
+    target, and with it how a prediction is read (`model.output.TARGET_PREDICTIONS`)."""
+
+    EXPECTATION = "expectation"
+    SAMPLING = "sampling"
+
+
+class SourceLoss(Choice):
+    """`loss.source` (`losses.SOURCE_LOSSES`)."""
+
+    NLL = "nll"  # -log P(S = gold), the paper
+    POSITION = "position"  # squared error of a regressed source position (the Bisk baselines)
+
+
+class Selection(Choice):
+    """`train.selection`: the dev score that picks the epoch (`train.SELECTION`)."""
+
+    COMBINED = "combined"
+    SOURCE_ACC = "source_acc"
+    TARGET_MEAN = "target_mean"
+    DEV_LOSS = "dev_loss"  # the training objective on dev
+
+
+class GlobalNoise(Choice):
+    """`train.global_noise_on`: what the per-instruction shift moves (README "Deviations")."""
+
+    TARGET = "target"  # the paper: only the continuous target position
+    WORLD = "world"  # the blocks and the target together
+    NONE = "none"
 
 
 @dataclass
 class ModelConfig:
     """Section "Models". `attention`, `features` and `joint` select the paper's variants."""
 
-    kind: str = "source-target"  # registry key: source-target | bisk-ffn | bisk-rnn
-    attention: str = "cnn"  # cnn | last-hidden | dual  (section "Bilinear Attention Modules")
-    features: str = "all"  # all (coords + 4 corners + 4 edges + stack) | position (coords only)
+    kind: ModelKind = ModelKind.SOURCE_TARGET
+    attention: Attention = Attention.CNN
+    features: Features = Features.ALL
     # Share embeddings, LSTM, block encoder and bilinear matrices (section "Joint Training").
     joint: bool = True
     embedding_dim: int = 256  # paper: 256
@@ -38,7 +149,9 @@ class ModelConfig:
     cnn_filters: int = 100  # ours, per kernel size (Kim 2014's)
     offset_hidden: int = 128  # ours: width of the offset MLP W_1
     dropout: float = 0.2  # paper: before and after the LSTM
-    board_half_extent: float = 1.0  # ours: metres, centre to edge, for corner/edge features
+    board_half_extent: float = (
+        BOARD_HALF_EXTENT  # ours: metres, centre to edge (corner/edge features)
+    )
     feature_scale: float = 4.0  # ours (dev): block features are metres times this
     # bisk-ffn only: one-hot word positions read (Bisk 2016's 80-id input); longer ones are cut.
     max_words: int = 80
@@ -48,7 +161,7 @@ class ModelConfig:
 class LossConfig:
     """Section "Inference: Sampling vs Expectation"."""
 
-    target: str = "expectation"  # expectation | sampling
+    target: TargetLoss = TargetLoss.EXPECTATION
     anneal: bool = True  # sampling only: expectation -> N-sample averages -> one sample
     anneal_samples: list[int] = field(default_factory=lambda: [20, 15, 10, 8, 6, 5, 4, 3, 2, 1])
     anneal_expectation_epochs: int = 8  # ours: epochs of expectation loss before sampling
@@ -56,8 +169,7 @@ class LossConfig:
     samples: int = 8  # ours: K (reference, offset) sample pairs per instruction for REINFORCE
     offset_std: float = 1.0  # ours: sigma of the offset Gaussian, block lengths
     source_weight: float = 5.0  # ours (dev): joint loss = source_weight * L_src + L_tgt
-    # nll: -log P(S = gold) (the paper) | position: squared error of a predicted source position
-    source: str = "nll"
+    source: SourceLoss = SourceLoss.NLL
 
 
 @dataclass
@@ -71,9 +183,8 @@ class TrainConfig:
     clip_norm: float = 5.0  # ours (paper: clipping on the LSTM parameters)
     local_noise: float = 0.1  # paper: block lengths, 2D (x, z), each block independently
     global_noise: float = 1.0  # paper: block lengths, 2D (x, z) shift
-    global_noise_on: str = "target"  # target | world | none  (see README "Deviations")
-    # Dev score picking the epoch: combined | source_acc | target_mean | dev_loss (the objective)
-    selection: str = "combined"
+    global_noise_on: GlobalNoise = GlobalNoise.TARGET
+    selection: Selection = Selection.COMBINED
     threads: int = 0  # 0: torch's default (all cores)
 
 
@@ -107,7 +218,53 @@ def valid_keys(node: Any = None, prefix: str = "") -> list[str]:
     return keys
 
 
+def _choice_fields(node: type = Config, prefix: str = "") -> dict[str, type[Choice]]:
+    """Dotted key -> its enum, for every choice of the config (e.g. `model.attention`)."""
+    hints = get_type_hints(node)
+    found: dict[str, type[Choice]] = {}
+    for f in dataclasses.fields(node):
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind):
+            found.update(_choice_fields(kind, f"{prefix}{f.name}."))  # type: ignore[arg-type]
+        elif isinstance(kind, type) and issubclass(kind, Choice):
+            found[f"{prefix}{f.name}"] = kind
+    return found
+
+
+CHOICES = _choice_fields()
+"""Dotted key -> the enum of its valid values; `--help` and the errors list them from here."""
+
+
+def choices_help() -> str:
+    """One line per choice, `key: a | b | c`, for `--help`."""
+    return "; ".join(f"{key}: {' | '.join(kind.names())}" for key, kind in CHOICES.items())
+
+
+def _parse_choices(values: Any, where: str, prefix: str = "") -> Any:
+    """`values` (plain YAML data) with each choice's string replaced by its enum member; an
+    unknown value is a ConfigError naming `where`, the key and the valid values. OmegaConf
+    itself would match enum *names* (`LAST_HIDDEN`), not the values the files hold."""
+    if not isinstance(values, dict):
+        return values
+    parsed = {}
+    for key, value in values.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict):
+            parsed[key] = _parse_choices(value, where, f"{dotted}.")
+        elif dotted in CHOICES:
+            try:
+                parsed[key] = CHOICES[dotted].parse(value, dotted)
+            except ConfigError as err:
+                raise ConfigError(f"{where}: {err}") from None
+        else:
+            parsed[key] = value
+    return parsed
+
+
 def _merge(base: Any, other: Any, where: str) -> Any:
+    if not isinstance(other, dict):
+        other = OmegaConf.to_container(other) if OmegaConf.is_config(other) else other
+    other = _parse_choices(other, where)
     try:
         return OmegaConf.merge(base, other)
     except OmegaConfBaseException as err:
@@ -148,9 +305,19 @@ def load_config(name_or_path: str = "full", overrides: list[str] | None = None) 
     return OmegaConf.to_object(cfg)  # type: ignore[return-value]
 
 
+def _plain(value: Any) -> Any:
+    if isinstance(value, Choice):
+        return str(value.value)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
 def config_to_dict(cfg: Config) -> dict[str, Any]:
-    """Plain dict (for YAML, checkpoints and provenance)."""
-    return dataclasses.asdict(cfg)
+    """Plain dict of plain types, choices as their strings (for YAML, checkpoints, provenance)."""
+    return _plain(dataclasses.asdict(cfg))  # type: ignore[no-any-return]
 
 
 def config_from_dict(values: dict[str, Any]) -> Config:
@@ -159,4 +326,5 @@ def config_from_dict(values: dict[str, Any]) -> Config:
 
 
 def save_config(cfg: Config, path: Path) -> None:
-    path.write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+    """`config.yaml` of a run folder: the plain dict, so choices are written as their strings."""
+    path.write_text(OmegaConf.to_yaml(OmegaConf.create(config_to_dict(cfg))))

@@ -30,6 +30,8 @@ from typing import BinaryIO
 
 import platformdirs
 
+from blockmover.errors import DataError
+
 __all__ = [
     "BASE_URL",
     "DATA_FILES",
@@ -62,10 +64,6 @@ _TMP_SUFFIX = ".part"
 
 # (resolved path, st_mtime_ns, st_size) -> sha256 hex digest, for files already hashed.
 _verified: dict[tuple[str, int, int], str] = {}
-
-
-class DataError(Exception):
-    """A data file is missing, corrupt or cannot be fetched; the message says how to fix it."""
 
 
 class _SaveError(Exception):

@@ -44,6 +44,7 @@ from rich.text import Text
 
 from blockmover.checkpoint import BEST, METRICS, STATE, read_metrics, write_text
 from blockmover.config import ConfigError, config_from_dict, config_to_dict, load_config
+from blockmover.errors import InputError
 from blockmover.metrics import METRIC_NAMES
 from blockmover.paper import TABLE1_DEV, TABLE2_TEST
 
@@ -59,11 +60,9 @@ TABLE_CONFIGS = (
     "bisk-ffn",
     "bisk-rnn",
 )
-# The other configs, longest run first (seconds of epochs of one run in the README's 8-seed run,
-# two runs sharing the 2-core machine: non-joint 266, sampling-vanilla 216, bisk-rnn 210,
-# position-only 172, bisk-ffn 81 plus ~15 of its large checkpoints, dual 93, last-hidden 69), so
-# that each seed's short runs fill the lanes last and the final run leaves the other lane idle for
-# a minute at most.
+# The other configs, longest run first (the per-config run times are in the README's Tables
+# section), so that each seed's short runs fill the lanes last and the final run of a seed does
+# not leave the other lanes idle for long.
 LONGEST_FIRST = (
     "non-joint",
     "sampling-vanilla",
@@ -641,7 +640,8 @@ def score_row(
             row.ci95, row.ci_of = _intervals(scored, spec.columns), "ensemble"
         return row
     per_run = [evaluator.single(s, split).metrics for s in runs]
-    values, std = {}, {}
+    values: dict[str, float | None] = {}
+    std: dict[str, float | None] = {}
     for m in spec.columns:
         values[m], std[m] = mean_std([r[m] for r in per_run])
     row = RowResult(spec, split, values, std, names, seeds, paper)
@@ -790,9 +790,9 @@ def build_tables(
         (2, "test", TABLE2, TABLE2_TEST),
     ):
         rows = floor_rows(split, data_dir) if number == 2 else []
-        for spec in row_specs:
-            paper = published.get(spec.key) or dict.fromkeys(COLUMNS)
-            row = score_row(spec, split, evaluator, paper)
+        for row_spec in row_specs:
+            paper = published.get(row_spec.key) or dict.fromkeys(COLUMNS)
+            row = score_row(row_spec, split, evaluator, paper)
             if row is not None:
                 rows.append(row)
         any_run = next((s for runs in done.values() for s in runs), None)
@@ -845,11 +845,11 @@ def reproduce(
     chosen = list(configs) if configs else available
     unknown = [c for c in chosen if c not in available]
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"--configs: {', '.join(unknown)} not among the table configs ({', '.join(available)})"
         )
     if seeds < 1:
-        raise ValueError("--seeds must be at least 1")
+        raise InputError("--seeds must be at least 1")
     began = time.perf_counter()
     specs = plan_runs(chosen, seeds, runs, overrides)
     training = train_runs(specs, jobs, data_dir, device, overrides, console)

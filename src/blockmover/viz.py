@@ -46,6 +46,8 @@ from matplotlib.legend_handler import HandlerPatch
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 
+from blockmover.errors import InputError
+
 __all__ = [
     "BLOCK_SIDE",
     "BOARD_HALF",
@@ -106,14 +108,14 @@ def stack_levels(world: np.ndarray) -> np.ndarray:
 def _as_world(world: Any, name: str = "world") -> np.ndarray:
     w = np.asarray(world, dtype=float)
     if w.ndim != 2 or w.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3) of block centres [x, y, z], got {w.shape}")
+        raise InputError(f"{name} must have shape (N, 3) of block centres [x, y, z], got {w.shape}")
     return w
 
 
 def _as_point(p: Any, name: str) -> np.ndarray:
     a = np.asarray(p, dtype=float).reshape(-1)
     if a.shape != (3,):
-        raise ValueError(f"{name} must be a position [x, y, z], got shape {a.shape}")
+        raise InputError(f"{name} must be a position [x, y, z], got shape {a.shape}")
     return a
 
 
@@ -121,14 +123,14 @@ def _check_index(i: Any, n: int, name: str) -> int:
     if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
         raise TypeError(f"{name} must be a block index (int), got {type(i).__name__}")
     if not 0 <= int(i) < n:
-        raise ValueError(f"{name}={i} is out of range for a world of {n} blocks")
+        raise InputError(f"{name}={i} is out of range for a world of {n} blocks")
     return int(i)
 
 
 def _format_for(path: Path) -> str:
     suffix = path.suffix.lower()
     if suffix not in (".png", ".svg"):
-        raise ValueError(
+        raise InputError(
             f"cannot choose an image format for {str(path)!r}: the file name must end in "
             f"'.png' or '.svg' (got {path.suffix or 'no suffix'!r})"
         )
@@ -218,7 +220,7 @@ def draw_board(
     if block_probs is not None:
         probs = np.asarray(block_probs, dtype=float).reshape(-1)
         if probs.shape != (n,):
-            raise ValueError(f"block_probs must have one value per block ({n}), got {probs.shape}")
+            raise InputError(f"block_probs must have one value per block ({n}), got {probs.shape}")
         top = float(np.nanmax(probs)) if n else 0.0
         probs = np.nan_to_num(probs / top if top > 0 else np.zeros(n), nan=0.0)
     src = None if source is None else _check_index(source, n, "source")
@@ -333,7 +335,7 @@ def _after_world(
     if world_after is not None:
         wa = _as_world(world_after, "world_after")
         if len(wa) != len(world_before):
-            raise ValueError(
+            raise InputError(
                 f"world_after has {len(wa)} blocks but world_before has {len(world_before)}"
             )
         return wa
@@ -370,7 +372,7 @@ def example_figure(
     if source_probs is not None:
         sp = np.asarray(source_probs, dtype=float).reshape(-1)
         if sp.shape != (n,):
-            raise ValueError(f"source_probs must have one value per block ({n}), got {sp.shape}")
+            raise InputError(f"source_probs must have one value per block ({n}), got {sp.shape}")
         if src is None and n:
             src = int(np.argmax(sp))
     wa = _after_world(wb, world_after, src, target)
@@ -662,8 +664,8 @@ def render_curves(path: str | Path, metrics: list[dict[str, Any]]) -> Path:
                 keys.append(k)
     loss_keys = [k for k in keys if k.endswith("_loss") or k == "loss"]
     loss_keys.sort(key=lambda k: (not k.startswith("train"), k))
-    acc_keys = [k for k in ("train_source_acc", "dev_source_acc") if k in keys]
-    tgt_keys = [
+    acc_keys: list[str] = [k for k in ("train_source_acc", "dev_source_acc") if k in keys]
+    tgt_keys: list[str] = [
         k
         for k in (
             "train_target_mean",
@@ -673,7 +675,7 @@ def render_curves(path: str | Path, metrics: list[dict[str, Any]]) -> Path:
         )
         if k in keys
     ]
-    panels = [
+    panels: list[tuple[str, str, list[str], float]] = [
         ("loss", "loss", loss_keys, 1.0),
         ("source accuracy", "accuracy (%)", acc_keys, 100.0),
         ("target distance", "distance (blocks)", tgt_keys, 1.0),
