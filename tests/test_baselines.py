@@ -1,4 +1,5 @@
-"""The Bisk et al. (2016) baselines and the floors: shapes, gradients, the head by hand, training."""
+"""The Bisk et al. (2016) baselines and the floors: the towers, the head and the losses by hand,
+training (shapes, padding and gradients of every config are in test_registry.py)."""
 
 from __future__ import annotations
 
@@ -10,53 +11,21 @@ import torch
 from toys import forward as _forward
 from toys import tiny_config, toy_batch
 
-from blockmover.baselines import BiskBaseline, Tower, nearest_block_logits, soft_reference
-from blockmover.data import Example, collate
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.data import Example
 from blockmover.floors import centre_floor, random_source_floor
-from blockmover.losses import (
-    Stage,
-    TargetCriterion,
-    build_source_loss,
-    expectation_loss,
-    source_position_loss,
-)
+from blockmover.losses import build_source_loss, expectation_loss, source_position_loss
 from blockmover.model import build_model
+from blockmover.model.baselines import BiskBaseline, Tower, nearest_block_logits, soft_reference
 from blockmover.predict import load_run, predict
 from blockmover.train import selection_score, train
-
-KINDS = ["bisk-ffn", "bisk-rnn"]
-
-
-@pytest.mark.parametrize("name", KINDS)
-def test_shapes(name):
-    cfg = tiny_config(name)
-    vocab, batch = toy_batch(size=3, blocks=6)
-    model = build_model(cfg.model, len(vocab))
-    assert isinstance(model, BiskBaseline)
-    out = _forward(model, batch)
-    assert out.source_logits.shape == out.reference_logits.shape == (3, 6)
-    assert out.offset_mean.shape == out.expected_target.shape == out.source_position.shape == (3, 3)
-    assert out.offset_sentence.shape == (3, model.sentence_dim)
-    torch.testing.assert_close(out.reference_probs.sum(-1), torch.ones(3))
-
-
-@pytest.mark.parametrize("name", KINDS)
-def test_gradient_reaches_every_parameter(name):
-    cfg = tiny_config(name)
-    vocab, batch = toy_batch(size=4, blocks=5)
-    model = build_model(cfg.model, len(vocab))
-    criterion = TargetCriterion(cfg.loss, model.sentence_dim)
-    out = _forward(model, batch)
-    target = criterion(out, batch.target / 0.1524, Stage(0), torch.Generator())["target_loss"]
-    (build_source_loss(cfg.loss.source)(out, batch.source) + target).backward()
-    for pname, p in model.named_parameters():
-        assert p.grad is not None and p.grad.abs().sum() > 0, pname
 
 
 def test_towers_share_nothing_and_only_the_rnn_clips():
     vocab, _ = toy_batch()
     ffn = build_model(tiny_config("bisk-ffn").model, len(vocab))
     rnn = build_model(tiny_config("bisk-rnn").model, len(vocab))
+    assert isinstance(ffn, BiskBaseline) and isinstance(rnn, BiskBaseline)
     source = {id(p) for p in rnn.source_tower.parameters()}
     assert source.isdisjoint(id(p) for p in rnn.target_tower.parameters())
     assert ffn.clipped_parameters() == []
@@ -65,22 +34,6 @@ def test_towers_share_nothing_and_only_the_rnn_clips():
         *rnn.target_tower.encoder.lstm.parameters(),
     ]
     assert {id(p) for p in rnn.clipped_parameters()} == {id(p) for p in lstm}
-
-
-def test_padded_words_and_blocks_change_nothing():
-    """Padding words, and padding the world with blocks at the predicted position, change nothing."""
-    cfg = tiny_config("bisk-rnn")
-    vocab, batch = toy_batch(size=3, blocks=5)
-    model = build_model(cfg.model, len(vocab)).eval()
-    out = _forward(model, batch)
-    ids = [row[:n].tolist() for row, n in zip(batch.words, batch.lengths, strict=True)]
-    worlds = [w.numpy() for w in batch.world]
-    bigger = [*worlds, np.zeros((8, 3))]
-    padded = collate(bigger, [*ids, list(range(2, 2 + batch.words.shape[1] + 4))])
-    out_padded = _forward(model, padded)
-    torch.testing.assert_close(out_padded.source_position[:3], out.source_position)
-    torch.testing.assert_close(out_padded.expected_target[:3], out.expected_target)
-    assert (out_padded.source_probs[:3, 5:] == 0).all()
 
 
 def test_source_is_the_nearest_real_block():
@@ -133,7 +86,7 @@ def test_losses_are_the_squared_errors_by_hand():
     gold = out.block_positions[torch.arange(2), batch.source]  # (2, 3)
     by_hand = ((gold - out.source_position) ** 2).sum(-1).mean()
     torch.testing.assert_close(source_position_loss(out, batch.source), by_hand)
-    target = batch.target / 0.1524
+    target = batch.target / BLOCK_LENGTH
     predicted = out.expected_target  # the target tower's reference + offset
     torch.testing.assert_close(
         expectation_loss(out, target), ((target - predicted) ** 2).sum(-1).mean()
@@ -149,7 +102,7 @@ def _example(world, source, target):
 
 
 def test_floors_on_a_hand_made_case():
-    b = 0.1524
+    b = BLOCK_LENGTH
     examples = [
         _example([[0, 0.1, 0], [3 * b, 0.1, 0]], 0, [3 * b, 0.1, 0]),  # 3 blocks from the centre
         _example([[0, 0.1, 0], [0, 0.1, b], [0, 0.1, 2 * b], [0, 0.1, 3 * b]], 1, [0, 0.1, -b]),
@@ -166,7 +119,8 @@ def test_dev_loss_selection():
     assert selection_score({"loss": 3.5, "source_acc": 0.1, "target_mean": 4.0}, "dev_loss") == 3.5
 
 
-@pytest.mark.parametrize("name", KINDS)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["bisk-ffn", "bisk-rnn"])
 def test_trains_through_the_harness(name, tmp_path, data_dir):
     cfg = tiny_config(name, ["train.epochs=2", "train.batch_size=128", "train.threads=1"])
     run = train(cfg, tmp_path / name, data_dir=data_dir, progress=False)

@@ -5,14 +5,17 @@ from __future__ import annotations
 import pytest
 import torch
 
-from blockmover.config import LossConfig
+from blockmover.config import LossConfig, SourceLoss, TargetLoss
 from blockmover.losses import (
+    Criterion,
+    Stage,
     annealing_schedule,
     expectation_loss,
     reinforce_gradient_estimate,
+    sample_targets,
     source_loss,
 )
-from blockmover.model.model import ModelOutput
+from blockmover.model.output import ModelOutput
 
 
 def _output(reference_logits, offset_mean, positions, source_logits=None):
@@ -96,3 +99,65 @@ def test_reinforce_converges_to_the_exact_gradient(samples):
         errors.append((grad - exact_grad).norm().item())
     assert errors[2] < errors[0]
     assert errors[2] < 0.05 * exact_grad.norm().item() + 0.01
+
+
+def _toy_output():
+    positions = torch.tensor([[[0.0, 0, 0], [2.0, 0, 0]], [[1.0, 0, 1], [0.0, 0, 3.0]]])
+    return _output(
+        torch.tensor([[0.2, -0.1], [0.0, 0.5]]),
+        torch.tensor([[0.0, 1.0, 0.0], [0.5, 0.0, -0.5]]),
+        positions,
+        torch.tensor([[1.0, 0.0], [0.0, 2.0]]),
+    )
+
+
+def test_criterion_weighs_its_named_losses_into_the_total():
+    out, source, target = (
+        _toy_output(),
+        torch.tensor([0, 0]),
+        torch.tensor([[1.0, 1, 2], [0, 0, 1]]),
+    )
+    criterion = Criterion(LossConfig(source_weight=3.0), sentence_dim=1)
+    losses = criterion(out, source, target, Stage(0), torch.Generator())
+    assert {"source", "target", "baseline", "total"} <= set(losses)
+    torch.testing.assert_close(losses["source"], source_loss(out, source))
+    torch.testing.assert_close(losses["target"], expectation_loss(out, target))
+    assert losses["baseline"].item() == 0.0
+    torch.testing.assert_close(losses["total"], 3.0 * losses["source"] + losses["target"])
+
+    sampling = Criterion(LossConfig(target=TargetLoss.SAMPLING, source_weight=3.0), 1)
+    with torch.no_grad():
+        sampling.baseline.bias.fill_(0.5)  # b = 0.5, so the baseline's error is not 0
+    losses = sampling(out, source, target, Stage(2), torch.Generator().manual_seed(0))
+    assert losses["baseline"].item() > 0
+    expected = 3.0 * losses["source"] + losses["target"] + losses["baseline"]
+    torch.testing.assert_close(losses["total"], expected)
+
+
+def test_criterion_in_eval_mode_gives_the_objective():
+    """Dev scoring reads `total` in eval mode: L_exp itself, or L_N estimated by the same
+    samples, never the REINFORCE surrogate or the baseline's error."""
+    out, source, target = (
+        _toy_output(),
+        torch.tensor([1, 0]),
+        torch.tensor([[1.0, 1, 2], [0, 0, 1]]),
+    )
+    cfg = LossConfig(target=TargetLoss.SAMPLING, source_weight=2.0, samples=4)
+    criterion = Criterion(cfg, sentence_dim=1).eval()
+    expectation = criterion(out, source, target, Stage(0), torch.Generator())
+    torch.testing.assert_close(
+        expectation["total"], 2.0 * source_loss(out, source) + expectation_loss(out, target)
+    )
+    losses = criterion(out, source, target, Stage(3), torch.Generator().manual_seed(5))
+    predicted, _ = sample_targets(out, 4, 3, cfg.offset_std, torch.Generator().manual_seed(5))
+    distance = torch.linalg.vector_norm(target[:, None, :] - predicted, dim=-1).mean()
+    assert losses["baseline"].item() == 0.0
+    torch.testing.assert_close(losses["total"], 2.0 * source_loss(out, source) + distance)
+
+
+def test_criterion_reads_loss_source():
+    out = _toy_output()
+    out.source_position = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 1.0]])
+    criterion = Criterion(LossConfig(source=SourceLoss.POSITION, source_weight=1.0), 1)
+    losses = criterion(out, torch.tensor([1, 0]), torch.zeros(2, 3), Stage(0), torch.Generator())
+    assert losses["source"].item() == pytest.approx((4.0 + 0.0) / 2)  # (2, 0, 0) off, then exact

@@ -1,4 +1,5 @@
-"""Every registered variant: shapes, padding invariance, gradients, overfitting, checkpoints."""
+"""The source-target model: overfitting, checkpoints, attention roles (the shape, padding and
+gradient tests of every variant are in test_registry.py)."""
 
 from __future__ import annotations
 
@@ -8,69 +9,10 @@ from toys import forward as _forward
 from toys import tiny_config, toy_batch
 
 from blockmover.checkpoint import load_weights, save_weights
-from blockmover.data import collate
-from blockmover.losses import Stage, TargetCriterion, expectation_loss, source_loss
+from blockmover.config import shipped_configs
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.losses import expectation_loss, source_loss
 from blockmover.model import build_model
-
-VARIANTS = ["full", "last-hidden", "dual", "position-only", "non-joint"]
-
-
-@pytest.mark.parametrize("name", VARIANTS)
-def test_shapes(name):
-    cfg = tiny_config(name)
-    vocab, batch = toy_batch(size=3, blocks=6)
-    out = _forward(build_model(cfg.model, len(vocab)), batch)
-    assert out.source_logits.shape == out.reference_logits.shape == (3, 6)
-    assert out.offset_mean.shape == out.expected_target.shape == (3, 3)
-    torch.testing.assert_close(out.reference_probs.sum(-1), torch.ones(3))
-
-
-@pytest.mark.parametrize("name", VARIANTS)
-def test_padding_invariance(name):
-    """Extra padded words and padded blocks change nothing."""
-    cfg = tiny_config(name)
-    vocab, batch = toy_batch(size=3, blocks=5)
-    model = build_model(cfg.model, len(vocab)).eval()
-    out = _forward(model, batch)
-    worlds = [w[:5].numpy() for w in batch.world]
-    ids = [row[:n].tolist() for row, n in zip(batch.words, batch.lengths, strict=True)]
-    long_ids = [
-        *ids,
-        list(range(2, 2 + batch.words.shape[1] + 7)),
-    ]  # a longer 4th row pads the rest
-    worlds_padded = [*worlds, torch.rand(9, 3).numpy()]  # and a bigger world pads the blocks
-    padded = collate(worlds_padded, long_ids)
-    out_padded = _forward(model, padded)
-    torch.testing.assert_close(
-        out_padded.source_probs[:3, :5], out.source_probs, atol=1e-5, rtol=1e-5
-    )
-    torch.testing.assert_close(
-        out_padded.reference_probs[:3, :5], out.reference_probs, atol=1e-5, rtol=1e-5
-    )
-    torch.testing.assert_close(out_padded.offset_mean[:3], out.offset_mean, atol=1e-5, rtol=1e-5)
-    assert (out_padded.source_probs[:3, 5:] == 0).all()
-
-
-@pytest.mark.parametrize("name", [*VARIANTS, "sampling"])
-def test_gradient_reaches_every_parameter(name):
-    cfg = tiny_config(name)
-    vocab, batch = toy_batch(size=4, blocks=5)
-    model = build_model(cfg.model, len(vocab))
-    criterion = TargetCriterion(cfg.loss, model.sentence_dim)
-    out = _forward(model, batch)
-    stage = Stage(3 if cfg.loss.target == "sampling" else 0)
-    loss = (
-        source_loss(out, batch.source)
-        + criterion(out, batch.target / 0.1524, stage, torch.Generator())["target_loss"]
-    )
-    loss.backward()
-    params = list(model.named_parameters()) + list(criterion.named_parameters())
-    for pname, p in params:
-        if pname.startswith("baseline") and stage.samples == 0:
-            continue  # the REINFORCE baseline only learns under the sampling loss
-        if pname.startswith("source_model.offset"):
-            continue  # non-joint: the source model's offset head is never read
-        assert p.grad is not None and p.grad.abs().sum() > 0, pname
 
 
 def test_overfits_a_small_batch():
@@ -82,16 +24,16 @@ def test_overfits_a_small_batch():
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
     for _ in range(300):
         out = _forward(model, batch)
-        loss = source_loss(out, batch.source) + expectation_loss(out, batch.target / 0.1524)
+        loss = source_loss(out, batch.source) + expectation_loss(out, batch.target / BLOCK_LENGTH)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
     out = _forward(model.eval(), batch)
     assert (out.source_probs.argmax(-1) == batch.source).all()
-    assert expectation_loss(out, batch.target / 0.1524).item() < 0.05
+    assert expectation_loss(out, batch.target / BLOCK_LENGTH).item() < 0.05
 
 
-@pytest.mark.parametrize("name", ["full", "dual", "non-joint"])
+@pytest.mark.parametrize("name", sorted(shipped_configs()))
 def test_checkpoint_round_trip(tmp_path, name):
     cfg = tiny_config(name)
     vocab, batch = toy_batch()
@@ -102,9 +44,8 @@ def test_checkpoint_round_trip(tmp_path, name):
     again.load_state_dict(state)
     assert meta == {"note": [1, 2]}
     a, b = _forward(model, batch), _forward(again, batch)
-    assert torch.equal(a.source_logits, b.source_logits) and torch.equal(
-        a.expected_target, b.expected_target
-    )
+    assert torch.equal(a.source_logits, b.source_logits)
+    assert torch.equal(a.expected_target, b.expected_target)
 
 
 @pytest.mark.parametrize("name", ["full", "last-hidden", "dual"])

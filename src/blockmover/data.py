@@ -20,9 +20,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from blockmover.download import DataError, data_file
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.download import data_file
+from blockmover.errors import DataError
 
-BLOCK_LENGTH = 0.1524  # metres; the data's `side_length`
+__all__ = [
+    "BLOCK_LENGTH",
+    "Batch",
+    "Example",
+    "Vocab",
+    "collate",
+    "length_sorted_chunks",
+    "load_split",
+    "make_batch",
+]
+
 SPLIT_FILES = {
     "train": "trainset_blank.json.gz",
     "dev": "devset_blank.json.gz",
@@ -161,6 +173,12 @@ class Batch:
 
     def to(self, device: torch.device | str) -> Batch:
         return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+
+
+def length_sorted_chunks(lengths: torch.Tensor, chunk: int = 128) -> list[torch.Tensor]:
+    """Row indices in chunks of similar instruction length: each chunk is cut to its longest
+    instruction, so little padding is run (dev scoring in `train` and `predict` share it)."""
+    return list(torch.argsort(lengths, stable=True).split(chunk))
 
 
 def collate(

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,9 @@ from blockmover.metrics import example_errors, summarize
 from blockmover.predict import Prediction, RunError, TrainedModel, load_run, predict
 
 
-def load_runs(run_dirs: list[str | Path], device: str | torch.device = "cpu") -> list[TrainedModel]:
+def load_runs(
+    run_dirs: Sequence[str | Path], device: str | torch.device = "cpu"
+) -> list[TrainedModel]:
     """Several run folders as ensemble members; they must share one vocabulary."""
     members = [load_run(d, device) for d in run_dirs]
     for m in members[1:]:

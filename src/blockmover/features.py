@@ -17,20 +17,24 @@ from __future__ import annotations
 
 import torch
 
-BLOCK_LENGTH = 0.1524
-FEATURE_SETS = {"all": 12, "position": 3}
+from blockmover.config import Features
+from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT
+
+FEATURE_SETS: dict[Features, int] = {Features.ALL: 12, Features.POSITION: 3}
+"""`model.features` -> F, the number of features per block."""
 
 
 def block_features(
     world: torch.Tensor,
     block_mask: torch.Tensor,
-    features: str = "all",
-    board_half_extent: float = 1.0,
+    features: Features | str = Features.ALL,
+    board_half_extent: float = BOARD_HALF_EXTENT,
 ) -> torch.Tensor:
     """(B, N, 3) metres, (B, N) mask -> (B, N, F) with F = 12 ("all") or 3 ("position")."""
     if features not in FEATURE_SETS:
-        raise ValueError(f"unknown features '{features}': use one of {', '.join(FEATURE_SETS)}")
-    if features == "position":
+        names = ", ".join(FEATURE_SETS)
+        raise ValueError(f"model.features cannot be {features!r}: use one of {names}")
+    if features == Features.POSITION:
         return world
     plane = world[..., [0, 2]]  # (B, N, 2): x, z
     half = board_half_extent

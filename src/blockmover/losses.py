@@ -14,6 +14,9 @@
 Choices (README "Deviations and choices"): L_N uses the Euclidean norm (its N -> infinity limit is
 ||t_gt - t_E||, the paper's "expectation loss with L1 norm"); the schedule's stage lengths, K and
 sigma are config values chosen on dev.
+
+`Criterion` (DETR's SetCriterion + weight_dict) computes every named loss of one batch and their
+weighted `total`; the trainer optimises `total` and the dev scorer reports it.
 """
 
 from __future__ import annotations
@@ -25,8 +28,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from blockmover.config import LossConfig
-from blockmover.model.model import ModelOutput
+from blockmover.config import LossConfig, SourceLoss, TargetLoss
+from blockmover.model.output import ModelOutput
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,7 @@ class Stage:
 
 def annealing_schedule(cfg: LossConfig, epochs: int) -> list[Stage]:
     """The target loss of every epoch."""
-    if cfg.target == "expectation":
+    if cfg.target == TargetLoss.EXPECTATION:
         return [Stage(0)] * epochs
     if not cfg.anneal:
         return [Stage(1)] * epochs
@@ -55,7 +58,7 @@ def annealing_schedule(cfg: LossConfig, epochs: int) -> list[Stage]:
 
 def source_loss(output: ModelOutput, source: torch.Tensor) -> torch.Tensor:
     """Cross-entropy against the one-hot gold source, mean over the batch."""
-    return F.cross_entropy(output.source_logits, source)
+    return F.cross_entropy(output.need("source_logits"), source)
 
 
 def source_position_loss(output: ModelOutput, source: torch.Tensor) -> torch.Tensor:
@@ -68,17 +71,21 @@ def source_position_loss(output: ModelOutput, source: torch.Tensor) -> torch.Ten
     return ((gold - output.source_position) ** 2).sum(-1).mean()
 
 
-SOURCE_LOSSES: dict[str, Callable[[ModelOutput, torch.Tensor], torch.Tensor]] = {
-    "nll": source_loss,
-    "position": source_position_loss,
+SOURCE_LOSSES: dict[SourceLoss, Callable[[ModelOutput, torch.Tensor], torch.Tensor]] = {
+    SourceLoss.NLL: source_loss,
+    SourceLoss.POSITION: source_position_loss,
 }
+"""`loss.source` -> (output, gold source (B,)) -> scalar."""
 
 
-def build_source_loss(name: str) -> Callable[[ModelOutput, torch.Tensor], torch.Tensor]:
-    """The source loss `loss.source` names: (output, gold source (B,)) -> scalar."""
+def build_source_loss(
+    name: SourceLoss | str,
+) -> Callable[[ModelOutput, torch.Tensor], torch.Tensor]:
+    """The source loss `loss.source` names."""
     if name not in SOURCE_LOSSES:
-        raise ValueError(f"loss.source must be one of {', '.join(SOURCE_LOSSES)}, not '{name}'")
-    return SOURCE_LOSSES[name]
+        names = ", ".join(SOURCE_LOSSES)
+        raise ValueError(f"loss.source cannot be {name!r}: use one of {names}")
+    return SOURCE_LOSSES[SourceLoss(name)]
 
 
 def expectation_loss(output: ModelOutput, target: torch.Tensor) -> torch.Tensor:
@@ -95,11 +102,11 @@ def sample_targets(
     draws = torch.multinomial(probs, groups * samples, replacement=True, generator=generator)
     draws = draws.view(batch, groups, samples)  # (B, K, N)
     positions = output.block_positions[torch.arange(batch)[:, None, None], draws]  # (B, K, N, 3)
-    mean = output.offset_mean[:, None, None, :]  # (B, 1, 1, 3)
+    mean = output.need("offset_mean")[:, None, None, :]  # (B, 1, 1, 3)
     noise = torch.randn(positions.shape, generator=generator, device=positions.device)
     offsets = mean.detach() + offset_std * noise  # (B, K, N, 3)
     log_reference = (
-        torch.log_softmax(output.reference_logits, -1)
+        torch.log_softmax(output.need("reference_logits"), -1)
         .gather(1, draws.view(batch, -1))
         .view(batch, groups, samples)
     )  # (B, K, N)
@@ -108,12 +115,31 @@ def sample_targets(
     return predicted, (log_reference + log_offset).sum(-1)  # (B, K, 3), (B, K)
 
 
-class TargetCriterion(nn.Module):
-    """The target loss of one stage; holds the REINFORCE baseline's parameters."""
+LOSS_NAMES = ("source", "target", "baseline")
+
+
+class Criterion(nn.Module):
+    """Every loss of one batch, by name, and their weighted total (DETR's SetCriterion).
+
+    `forward(output, source, target, stage, generator)` -> {"source", "target", "baseline",
+    "total", "target_distance"}: L_src (`loss.source`); the target loss of `stage` (L_exp, or
+    REINFORCE's surrogate whose gradient estimates grad L_N); the squared error of the
+    REINFORCE baseline b = w^T s + c (0 under the expectation loss); total = the weighted sum
+    with `weights` (source: `loss.source_weight`, target and baseline: 1); `target_distance` is
+    what the training log reports, not a loss.
+
+    In eval mode (dev scoring) "target" is the value of the objective instead of the surrogate:
+    L_exp itself, or L_N estimated by the samples, and "baseline" is 0, so "total" is the
+    training objective source_weight * L_src + L_tgt on that split.
+
+    The criterion holds the baseline's parameters; the optimizer trains them with the model's.
+    """
 
     def __init__(self, cfg: LossConfig, sentence_dim: int):
         super().__init__()
         self.cfg = cfg
+        self.source_loss = build_source_loss(cfg.source)
+        self.weights = {"source": cfg.source_weight, "target": 1.0, "baseline": 1.0}
         self.baseline = nn.Linear(sentence_dim, 1)
         nn.init.zeros_(self.baseline.weight)
         nn.init.zeros_(self.baseline.bias)
@@ -121,32 +147,48 @@ class TargetCriterion(nn.Module):
     def forward(
         self,
         output: ModelOutput,
+        source: torch.Tensor,
         target: torch.Tensor,
         stage: Stage,
         generator: torch.Generator,
     ) -> dict[str, torch.Tensor]:
-        """Named losses; `target_loss` is what is optimised, `target_distance` what is reported,
-        `target_objective` the value of the objective (L_exp, or L_N estimated by the samples)."""
+        """`source` (B,) gold block indices, `target` (B, 3) gold positions in block lengths."""
+        losses = {
+            "source": self.source_loss(output, source),
+            **self._target(output, target, stage, generator),
+        }
+        w = self.weights
+        # Summed in this order (the source term, then the target's) so totals stay bit-identical.
+        total = w["source"] * losses["source"] + (
+            w["target"] * losses["target"] + w["baseline"] * losses["baseline"]
+        )
+        return {**losses, "total": total}
+
+    def _target(
+        self, output: ModelOutput, target: torch.Tensor, stage: Stage, generator: torch.Generator
+    ) -> dict[str, torch.Tensor]:
+        """ "target", "baseline" and "target_distance" of one stage."""
+        zero = target.new_zeros(())
         if stage.samples == 0:
             loss = expectation_loss(output, target)
             return {
-                "target_loss": loss,
+                "target": loss if self.training else loss.detach(),
+                "baseline": zero,
                 "target_distance": loss.detach().sqrt(),
-                "target_objective": loss.detach(),
             }
         predicted, log_prob = sample_targets(
             output, self.cfg.samples, stage.samples, self.cfg.offset_std, generator
         )
         distance = torch.linalg.vector_norm(target[:, None, :] - predicted, dim=-1)  # (B, K)
-        baseline = self.baseline(output.offset_sentence.detach())  # (B, 1)
+        if not self.training:
+            objective = distance.mean().detach()
+            return {"target": objective, "baseline": zero, "target_distance": objective}
+        baseline = self.baseline(output.need("offset_sentence").detach())  # (B, 1)
         advantage = (distance - baseline).detach()  # (B, K)
-        reinforce = (advantage * log_prob).mean()
-        baseline_loss = ((baseline - distance.detach()) ** 2).mean()
         return {
-            "target_loss": reinforce + baseline_loss,
+            "target": (advantage * log_prob).mean(),
+            "baseline": ((baseline - distance.detach()) ** 2).mean(),
             "target_distance": distance.mean().detach(),
-            "target_objective": distance.mean().detach(),
-            "baseline_loss": baseline_loss.detach(),
         }
 
 

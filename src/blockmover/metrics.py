@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-BLOCK_LENGTH = 0.1524
-METRIC_NAMES = ("source_acc", "source_mean", "source_median", "target_mean", "target_median")
+from blockmover.constants import BLOCK_LENGTH, METRIC_COLUMNS
+
+METRIC_NAMES = METRIC_COLUMNS  # the five metrics, in the paper's column order
 
 
 def example_errors(

@@ -20,14 +20,24 @@ import torch
 
 from blockmover.checkpoint import BEST, LAST, load_weights
 from blockmover.config import Config, config_from_dict
-from blockmover.data import Batch, Vocab
-from blockmover.features import BLOCK_LENGTH
-from blockmover.model import build_model
-from blockmover.model.model import ModelOutput
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.data import Batch, Vocab, length_sorted_chunks
+from blockmover.errors import InputError, RunError
+from blockmover.model import ModelFamily, build_model
+from blockmover.model.output import outputs_of, predicted_target
 
-
-class RunError(ValueError):
-    """A run folder that cannot be used; the message says why and what to do."""
+__all__ = [
+    "COMBINES",
+    "Prediction",
+    "RunError",
+    "TrainedModel",
+    "length_sorted_chunks",
+    "load_run",
+    "outputs_of",
+    "predict",
+    "predicted_target",
+    "run_model",
+]
 
 
 @dataclass
@@ -37,7 +47,7 @@ class TrainedModel:
     run_dir: Path
     config: Config
     vocab: Vocab
-    model: torch.nn.Module
+    model: ModelFamily
     epoch: int
 
 
@@ -57,17 +67,9 @@ def load_run(
     vocab = Vocab(meta["vocab"])
     model = build_model(cfg.model, len(vocab))
     model.load_state_dict(state)
-    model.to(device).eval()
+    model.to(device)
+    model.eval()
     return TrainedModel(run_dir, cfg, vocab, model, int(meta.get("epoch", -1)))
-
-
-def predicted_target(output: ModelOutput, target_mode: str) -> torch.Tensor:
-    """(B, 3) block lengths: t_E for expectation models, r* + mu_o for sampling models."""
-    if target_mode == "sampling":
-        chosen = output.reference_probs.argmax(-1)  # (B,)
-        rows = torch.arange(len(chosen))
-        return output.block_positions[rows, chosen] + output.offset_mean
-    return output.expected_target
 
 
 @dataclass
@@ -82,26 +84,6 @@ class Prediction:
     target: np.ndarray  # (B, 3)
     source_word_weights: np.ndarray | None = None  # (B, L) for the predicted source
     reference_word_weights: np.ndarray | None = None  # (B, L) for the predicted reference
-
-
-def length_sorted_chunks(lengths: torch.Tensor, chunk: int = 128) -> list[torch.Tensor]:
-    """Row indices in chunks of similar instruction length: each chunk is cut to its longest
-    instruction, so little padding is run."""
-    return list(torch.argsort(lengths, stable=True).split(chunk))
-
-
-def outputs_of(out: ModelOutput, target_mode: str) -> dict[str, torch.Tensor]:
-    """What a prediction reads of a model's output."""
-    result = {
-        "source_probs": out.source_probs,
-        "reference_probs": out.reference_probs,
-        "offset": out.offset_mean,
-        "target": predicted_target(out, target_mode),
-    }
-    if out.source_word_weights is not None:
-        result["source_word_weights"] = out.source_word_weights
-        result["reference_word_weights"] = out.reference_word_weights
-    return result
 
 
 @torch.no_grad()
@@ -130,7 +112,7 @@ def predict(
     if not members:
         raise RunError("no run folder given")
     if combine not in COMBINES:
-        raise ValueError(f"combine must be one of {', '.join(COMBINES)}, not '{combine}'")
+        raise InputError(f"combine cannot be {combine!r}: use one of {', '.join(COMBINES)}")
     device = next(members[0].model.parameters()).device
     chunks = length_sorted_chunks(batch.lengths, chunk)
     parts = []
@@ -169,4 +151,5 @@ def predict(
             values = [np.pad(v, ((0, 0), (0, length - v.shape[1]))) for v in values]
         return np.concatenate(values)[unsort]
 
-    return Prediction(**{f: gather(f) for f in Prediction.__dataclass_fields__})
+    # gather gives None only for the word weights, the fields that may be None.
+    return Prediction(**{f: gather(f) for f in Prediction.__dataclass_fields__})  # type: ignore[arg-type]

@@ -20,6 +20,7 @@ import math
 import platform
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,18 +40,24 @@ from blockmover.checkpoint import (
     write_metrics,
     write_text,
 )
-from blockmover.config import Config, TrainConfig, config_to_dict, save_config
-from blockmover.data import SPLIT_FILES, Batch, Vocab, load_split, make_batch
+from blockmover.config import (
+    Config,
+    GlobalNoise,
+    Selection,
+    TrainConfig,
+    config_to_dict,
+    save_config,
+)
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.data import SPLIT_FILES, Batch, Vocab, length_sorted_chunks, load_split, make_batch
 from blockmover.download import DATA_FILES
-from blockmover.features import BLOCK_LENGTH
-from blockmover.losses import TargetCriterion, annealing_schedule, build_source_loss
+from blockmover.errors import TrainingError
+from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.metrics import compute_metrics
-from blockmover.model import build_model
-from blockmover.predict import length_sorted_chunks, outputs_of
+from blockmover.model import ModelFamily, build_model
+from blockmover.model.output import outputs_of
 
-
-class TrainingError(RuntimeError):
-    """A run that cannot go on (non-finite loss, a folder holding another config)."""
+__all__ = ["SELECTION", "TrainingError", "add_noise", "score_split", "selection_score", "train"]
 
 
 def add_noise(
@@ -61,55 +68,52 @@ def add_noise(
     local = torch.randn(world.shape, generator=generator) * cfg.local_noise * BLOCK_LENGTH
     world = world + local * plane
     shift = torch.randn(target.shape, generator=generator) * cfg.global_noise * BLOCK_LENGTH * plane
-    if cfg.global_noise_on == "target":
+    if cfg.global_noise_on == GlobalNoise.TARGET:
         target = target + shift
-    elif cfg.global_noise_on == "world":
+    elif cfg.global_noise_on == GlobalNoise.WORLD:
         world, target = world + shift[:, None, :], target + shift
-    elif cfg.global_noise_on != "none":
-        raise ValueError(
-            f"train.global_noise_on must be target, world or none, not '{cfg.global_noise_on}'"
-        )
-    return world, target
+    return world, target  # GlobalNoise.NONE: the shift is drawn all the same (one random stream)
 
 
-def selection_score(metrics: dict[str, float], selection: str) -> float:
-    """Lower is better. `combined` trades 1 point of source accuracy for 0.05 block of target mean
-    (the paper's run-to-run spread of each). `dev_loss` is the training objective on dev (the
-    Bisk et al. 2016 baselines' selection)."""
-    if selection == "dev_loss":
-        return metrics["loss"]
-    if selection == "source_acc":
-        return -metrics["source_acc"]
-    if selection == "target_mean":
-        return metrics["target_mean"]
-    if selection == "combined":
-        return metrics["target_mean"] + 5.0 * (1.0 - metrics["source_acc"])
-    raise ValueError(
-        f"train.selection must be combined, source_acc, target_mean or dev_loss, not '{selection}'"
-    )
+SELECTION: dict[Selection, Callable[[dict[str, float]], float]] = {
+    Selection.COMBINED: lambda m: m["target_mean"] + 5.0 * (1.0 - m["source_acc"]),
+    Selection.SOURCE_ACC: lambda m: -m["source_acc"],
+    Selection.TARGET_MEAN: lambda m: m["target_mean"],
+    Selection.DEV_LOSS: lambda m: m["loss"],
+}
+"""`train.selection` -> the dev score of an epoch, lower is better. `combined` trades 1 point of
+source accuracy for 0.05 block of target mean (the paper's run-to-run spread of each); `dev_loss`
+is the training objective on dev (the Bisk et al. 2016 baselines' selection)."""
+
+
+def selection_score(metrics: dict[str, float], selection: Selection | str) -> float:
+    """The `selection` score of one epoch's dev metrics (lower is better)."""
+    return SELECTION[Selection(selection)](metrics)
 
 
 @torch.no_grad()
-def score_split(model, criterion, batch: Batch, cfg: Config, stage) -> dict[str, float]:
-    """The paper's five metrics of one model on a whole split, and `loss`, the training objective
-    source_weight * L_src + L_tgt there (eval mode, no noise), from one pass of the model.
+def score_split(
+    model: ModelFamily, criterion: Criterion, batch: Batch, cfg: Config, stage: Stage
+) -> dict[str, float]:
+    """The paper's five metrics of one model on a whole split, and `loss`, the criterion's
+    `total` there (eval mode, no noise: the training objective), from one pass of the model.
 
-    The pass runs in `predict`'s length-sorted chunks, so the metrics are exactly what `predict`
-    and `evaluate` give for the model; `loss` is the chunks' losses weighted by their sizes. A
-    sampling stage estimates L_N with its own generator (seeded by the run's seed), so scoring
-    dev neither draws from the training random stream nor differs between epochs by chance.
+    The pass runs in the length-sorted chunks `predict` uses, so the metrics are exactly what
+    `predict` and `evaluate` give for the model; `loss` is the chunks' totals weighted by their
+    sizes. A sampling stage estimates L_N with its own generator (seeded by the run's seed), so
+    scoring dev neither draws from the training random stream nor differs between epochs by
+    chance.
     """
     model.eval()
-    source_loss = build_source_loss(cfg.loss.source)
+    criterion.eval()
     generator = torch.Generator(device=batch.words.device).manual_seed(cfg.seed)
     chunks = length_sorted_chunks(batch.lengths)
     sources, targets, loss = [], [], 0.0
     for rows in chunks:
         sub = batch.index(rows)
         out = model(sub.words, sub.lengths, sub.world, sub.block_mask)
-        src = source_loss(out, sub.source)
-        tgt = criterion(out, sub.target / BLOCK_LENGTH, stage, generator)
-        loss += (cfg.loss.source_weight * src + tgt["target_objective"]).item() * len(rows)
+        losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator)
+        loss += losses["total"].item() * len(rows)
         predicted = outputs_of(out, cfg.loss.target)
         sources.append(predicted["source_probs"].argmax(-1))  # (C,)
         targets.append(predicted["target"])  # (C, 3) block lengths
@@ -199,8 +203,9 @@ def train(
 
     torch.manual_seed(cfg.seed)
     generator = torch.Generator().manual_seed(cfg.seed)
-    model = build_model(cfg.model, len(vocab)).to(device)
-    criterion = TargetCriterion(cfg.loss, model.sentence_dim).to(device)
+    model = build_model(cfg.model, len(vocab))
+    model.to(device)
+    criterion = Criterion(cfg.loss, model.sentence_dim).to(device)
     params = list(model.parameters()) + list(criterion.parameters())
     optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     resume = _prepare_folder(cfg, out_dir, vocab, device)
@@ -296,10 +301,19 @@ def length_bucketed_batches(
     return [batches[i] for i in torch.randperm(len(batches), generator=generator)]
 
 
-def _train_epoch(model, criterion, optimizer, data: Batch, cfg: Config, stage, generator, device):
+def _train_epoch(
+    model: ModelFamily,
+    criterion: Criterion,
+    optimizer: torch.optim.Optimizer,
+    data: Batch,
+    cfg: Config,
+    stage: Stage,
+    generator: torch.Generator,
+    device: torch.device,
+) -> dict[str, float]:
     """One pass over the shuffled training set; returns mean losses."""
     model.train()
-    source_loss = build_source_loss(cfg.loss.source)
+    criterion.train()
     totals = torch.zeros(3)
     for rows in length_bucketed_batches(data.lengths, cfg.train.batch_size, generator):
         batch = data.index(rows)
@@ -308,9 +322,8 @@ def _train_epoch(model, criterion, optimizer, data: Batch, cfg: Config, stage, g
             device
         )
         out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
-        src = source_loss(out, batch.source)
-        tgt = criterion(out, batch.target / BLOCK_LENGTH, stage, generator)
-        loss = cfg.loss.source_weight * src + tgt["target_loss"]
+        losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator)
+        loss = losses["total"]
         if not torch.isfinite(loss):
             raise TrainingError(
                 f"non-finite loss ({loss.item()}) in stage {stage.name}: lower train.lr or train.clip_norm"
@@ -319,9 +332,8 @@ def _train_epoch(model, criterion, optimizer, data: Batch, cfg: Config, stage, g
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.clipped_parameters(), cfg.train.clip_norm)
         optimizer.step()
-        totals += torch.stack([loss.detach(), src.detach(), tgt["target_distance"]]).cpu() * len(
-            rows
-        )
+        reported = [loss.detach(), losses["source"].detach(), losses["target_distance"]]
+        totals += torch.stack(reported).cpu() * len(rows)
     totals /= len(data)
     return {
         "train_loss": totals[0].item(),
@@ -352,7 +364,7 @@ def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.devi
 
 
 def _resumable(values: dict[str, Any]) -> dict[str, Any]:
-    """A resumed run may be given more epochs or another thread count (threads do not change the
-    numbers: 1 and 2 threads give identical runs here); every other setting must match."""
+    """A resumed run may be given more epochs or another thread count (the thread count does not
+    change the numbers; README "Speed"); every other setting must match."""
     free = ("epochs", "threads")
     return {**values, "train": {k: v for k, v in values["train"].items() if k not in free}}

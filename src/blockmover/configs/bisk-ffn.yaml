@@ -1,9 +1,10 @@
 # Table 2 "End-to-End FFN" (Bisk et al. 2016): one-hot words, ReLU 256, slot + direction heads.
 # Two towers (source position, target position), squared-error losses, no noise, no weight decay,
-# dropout 0.5, the epoch picked by the dev loss. See baselines.py.
+# dropout 0.5, the epoch picked by the dev loss. See model/baselines.py.
 # Ours: batches of 128 and 10 epochs (the original: 100). The one-hot layer has ~20M weights per
-# tower, so Adam's dense update dominates a step; on dev (seed 0) the loss is lowest after
-# the first epoch and rises from then on, at lr 1e-3 and at 1e-4.
+# tower, so Adam's dense update dominates a step and larger batches make fewer of them; the dev
+# loss is lowest after the first epoch or two (README "What the tables say"), so more epochs
+# would only cost time.
 name: bisk-ffn
 model:
   kind: bisk-ffn

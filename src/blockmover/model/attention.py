@@ -25,11 +25,15 @@ What "own context parameters" is for each module (README "Deviations and choices
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, cast
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from blockmover.config import Attention, ModelConfig
 
 ROLES = ("source", "reference", "offset")
 
@@ -43,6 +47,26 @@ class AttentionOutput:
     sentence: torch.Tensor | None  # (B, D_s): the offset role's sentence vector
     source_word_weights: torch.Tensor | None = None  # (B, N, L): a_{i,t}, dual attention only
     reference_word_weights: torch.Tensor | None = None
+
+
+class AttentionModule(Protocol):
+    """The contract of every `model.attention` (an nn.Module; `ATTENTION` builds them).
+
+    forward: hidden states H (B, L, D) zero at padding, word_mask (B, L), the last state h_m
+    (B, D), block vectors c_i (B, N, C), and the roles asked for -> AttentionOutput; the
+    sentence vector has `sentence_dim` features.
+    """
+
+    sentence_dim: int
+
+    def __call__(
+        self,
+        hidden: torch.Tensor,
+        word_mask: torch.Tensor,
+        last: torch.Tensor,
+        blocks: torch.Tensor,
+        roles: tuple[str, ...] = ROLES,
+    ) -> AttentionOutput: ...
 
 
 def bilinear(blocks: torch.Tensor, matrix: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
@@ -106,17 +130,25 @@ class CnnAttention(nn.Module):
         channels = hidden.transpose(1, 2)  # (B, D, L)
         rows = role_rows(roles, self.filters)
         pooled = []
-        for conv in self.convs:
+        for conv in cast("list[nn.Conv1d]", self.convs):
             if rows is None:
                 maps = conv(channels)  # (B, roles * F, L + 1 or L)
             else:
-                maps = F.conv1d(channels, conv.weight[rows], conv.bias[rows], padding=conv.padding)
+                bias = cast(torch.Tensor, conv.bias)  # every Conv1d here has a bias
+                maps = F.conv1d(channels, conv.weight[rows], bias[rows], padding=conv.padding)
             maps = torch.relu(maps)[..., :length]  # (B, roles * F, L)
             maps = maps.masked_fill(~word_mask[:, None, :], 0.0)  # ReLU >= 0: padding never wins
             pooled.append(maps.amax(dim=-1).view(batch, len(roles), self.filters))
         return torch.cat(pooled, dim=-1)  # (B, roles, K * F)
 
-    def forward(self, hidden, word_mask, last, blocks, roles=ROLES) -> AttentionOutput:
+    def forward(
+        self,
+        hidden: torch.Tensor,
+        word_mask: torch.Tensor,
+        last: torch.Tensor,
+        blocks: torch.Tensor,
+        roles: tuple[str, ...] = ROLES,
+    ) -> AttentionOutput:
         context = self.contexts(hidden, word_mask, roles)  # (B, roles, K * F)
         contexts = dict(zip(roles, context.unbind(1), strict=True))  # role -> (B, K * F)
         return score_roles(blocks, self.attention_matrix, contexts)
@@ -131,7 +163,14 @@ class LastHiddenAttention(nn.Module):
         self.sentence_dim = hidden_dim
         self.attention_matrix = _matrix(block_dim, hidden_dim)  # W_A, shared
 
-    def forward(self, hidden, word_mask, last, blocks, roles=ROLES) -> AttentionOutput:
+    def forward(
+        self,
+        hidden: torch.Tensor,
+        word_mask: torch.Tensor,
+        last: torch.Tensor,
+        blocks: torch.Tensor,
+        roles: tuple[str, ...] = ROLES,
+    ) -> AttentionOutput:
         check_roles(roles)
         context = torch.tanh(self.context(last)).view(len(last), len(ROLES), -1)  # (B, roles, D)
         contexts = {role: context[:, ROLES.index(role)] for role in roles}
@@ -152,14 +191,23 @@ class DualAttention(nn.Module):
         self.word_matrix = _matrix(block_dim, hidden_dim)  # W_word, shared
         self.block_matrix = _matrix(block_dim, hidden_dim)  # W_block, shared
 
-    def _role(self, blocks, words, word_mask) -> tuple[torch.Tensor, torch.Tensor]:
+    def _role(
+        self, blocks: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         word_scores = (blocks @ self.word_matrix) @ words.transpose(1, 2)  # (B, N, L)
         word_scores = word_scores.masked_fill(~word_mask[:, None, :], float("-inf"))
         word_weights = torch.softmax(word_scores, dim=-1)  # (B, N, L): a_{i,t}
         per_block = word_weights @ words  # (B, N, D): z_i
         return bilinear(blocks, self.block_matrix, per_block), word_weights
 
-    def forward(self, hidden, word_mask, last, blocks, roles=ROLES) -> AttentionOutput:
+    def forward(
+        self,
+        hidden: torch.Tensor,
+        word_mask: torch.Tensor,
+        last: torch.Tensor,
+        blocks: torch.Tensor,
+        roles: tuple[str, ...] = ROLES,
+    ) -> AttentionOutput:
         check_roles(roles)
         batch, length, dim = hidden.shape
         words = torch.tanh(self.context(hidden)).view(
@@ -170,24 +218,29 @@ class DualAttention(nn.Module):
         offset_weight = self.context.weight[2 * dim :]  # the offset role's rows
         offset_bias = self.context.bias[2 * dim :]
         sentence = torch.tanh(last @ offset_weight.T + offset_bias)  # (B, D)
-        if "source" not in roles:
-            source = source_weights = None
-        if "reference" not in roles:
-            reference = reference_weights = None
-        if "offset" not in roles:
-            sentence = None
-        return AttentionOutput(source, reference, sentence, source_weights, reference_weights)
+
+        def asked(role: str, value: torch.Tensor) -> torch.Tensor | None:
+            return value if role in roles else None
+
+        return AttentionOutput(
+            asked("source", source),
+            asked("reference", reference),
+            asked("offset", sentence),
+            asked("source", source_weights),
+            asked("reference", reference_weights),
+        )
 
 
-ATTENTION = {"cnn": CnnAttention, "last-hidden": LastHiddenAttention, "dual": DualAttention}
+ATTENTION: dict[Attention, Callable[[ModelConfig], AttentionModule]] = {
+    Attention.CNN: lambda cfg: CnnAttention(
+        cfg.hidden_dim, cfg.block_dim, list(cfg.cnn_kernel_sizes), cfg.cnn_filters
+    ),
+    Attention.LAST_HIDDEN: lambda cfg: LastHiddenAttention(cfg.hidden_dim, cfg.block_dim),
+    Attention.DUAL: lambda cfg: DualAttention(cfg.hidden_dim, cfg.block_dim),
+}
+"""`model.attention` -> the module it builds from the model config; add a variant here."""
 
 
-def build_attention(
-    name: str, hidden_dim: int, block_dim: int, kernel_sizes: list[int], filters: int
-) -> nn.Module:
-    """The registry's only reader of configuration."""
-    if name not in ATTENTION:
-        raise ValueError(f"unknown attention '{name}': use one of {', '.join(ATTENTION)}")
-    if name == "cnn":
-        return CnnAttention(hidden_dim, block_dim, list(kernel_sizes), filters)
-    return ATTENTION[name](hidden_dim, block_dim)
+def build_attention(cfg: ModelConfig) -> AttentionModule:
+    """The attention module `cfg.attention` names (the registry's only reader of the config)."""
+    return ATTENTION[Attention(cfg.attention)](cfg)

@@ -18,7 +18,7 @@ Adam, clipping on the RNN's LSTM, and selection by the dev loss (`train.selectio
 Departures from and choices beyond the description (README "Deviations and choices"):
 - Slots. The original put the world in a fixed 3 x 20 matrix padded with -1 and let the softmax
   learn to ignore the padding; here slots beyond the world's blocks are masked (logit -1e9), so
-  no probability can fall on them. Worlds of more than 20 blocks are an error.
+  no probability can fall on them. Worlds of more than `MAX_BLOCKS` (20) blocks are an error.
 - The predicted source block is the real block nearest to the predicted source position (the
   original does not say): `source_logits` are minus the squared distances, so argmax = nearest.
 - FFN length. The one-hot input has `model.max_words` positions (80, the original's fixed input
@@ -29,22 +29,38 @@ Departures from and choices beyond the description (README "Deviations and choic
   LSTM's, as SourceTargetModel does.
 - Xavier-uniform initialisation as for the paper's model (`xavier_init`); for the FFN's one-hot
   layer this is Xavier for a linear layer of max_words * vocabulary inputs.
-- Both towers work in block lengths (the world divided by 0.1524 m), like the rest of the package.
+- Both towers work in block lengths (the world divided by `BLOCK_LENGTH`), like the rest of the
+  package.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Protocol
+
 import torch
 from torch import nn
 
-from blockmover.config import Config, ModelConfig
-from blockmover.features import BLOCK_LENGTH
+from blockmover.config import ModelConfig, ModelKind
+from blockmover.constants import BLOCK_LENGTH, MAX_BLOCKS
+from blockmover.errors import InputError
 from blockmover.model.encoders import InstructionEncoder
 from blockmover.model.heads import masked_logits
-from blockmover.model.model import ModelOutput, xavier_init
+from blockmover.model.output import ModelOutput, xavier_init
 
-SLOTS = 20  # the original's world matrix: 3 x 20 coordinates
+SLOTS = MAX_BLOCKS  # the original's world matrix: 3 x 20 coordinates
 DIRECTIONS = 9  # the original's direction units
+
+
+class SentenceEncoder(Protocol):
+    """A tower's encoder: words (B, L), lengths (B,) -> sentence (B, dim)."""
+
+    @property
+    def dim(self) -> int: ...
+
+    def __call__(self, words: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor: ...
+
+    def clipped_parameters(self) -> list[nn.Parameter]: ...
 
 
 class OneHotEncoder(nn.Module):
@@ -81,7 +97,9 @@ class RecurrentEncoder(InstructionEncoder):
     def dim(self) -> int:
         return self.hidden_dim
 
-    def forward(self, words: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    def forward(  # type: ignore[override]  # one state (B, D), not InstructionEncoder's H and h_m
+        self, words: torch.Tensor, lengths: torch.Tensor
+    ) -> torch.Tensor:
         hidden, _ = self.lstm(self.embedding(words))  # (B, L, D)
         last = hidden[torch.arange(len(words)), lengths.to(words.device) - 1]  # (B, D)
         return self.dropout(last)  # (B, D)
@@ -90,15 +108,19 @@ class RecurrentEncoder(InstructionEncoder):
         return list(self.lstm.parameters())
 
 
-def _ffn(cfg: ModelConfig, vocab_size: int) -> nn.Module:
+def _ffn(cfg: ModelConfig, vocab_size: int) -> SentenceEncoder:
     return OneHotEncoder(vocab_size, cfg.max_words, cfg.hidden_dim, cfg.dropout)
 
 
-def _rnn(cfg: ModelConfig, vocab_size: int) -> nn.Module:
+def _rnn(cfg: ModelConfig, vocab_size: int) -> SentenceEncoder:
     return RecurrentEncoder(vocab_size, cfg.embedding_dim, cfg.hidden_dim, cfg.dropout)
 
 
-ENCODERS = {"ffn": _ffn, "rnn": _rnn}
+ENCODERS: dict[ModelKind, Callable[[ModelConfig, int], SentenceEncoder]] = {
+    ModelKind.BISK_FFN: _ffn,
+    ModelKind.BISK_RNN: _rnn,
+}
+"""`model.kind` of a baseline -> its towers' encoder."""
 
 
 class SlotDirectionHead(nn.Module):
@@ -119,7 +141,7 @@ class SlotDirectionHead(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         blocks = block_mask.shape[1]
         if blocks > SLOTS:
-            raise ValueError(f"the Bisk 2016 baselines read at most {SLOTS} blocks, got {blocks}")
+            raise InputError(f"the Bisk 2016 baselines read at most {SLOTS} blocks, got {blocks}")
         slot_logits = masked_logits(self.slots(sentence)[:, :blocks], block_mask)  # (B, N)
         directions = torch.softmax(self.directions(sentence), dim=-1)  # (B, 9)
         return slot_logits, self.direction_map(directions)  # (B, N), (B, 3)
@@ -141,7 +163,7 @@ def nearest_block_logits(
 class Tower(nn.Module):
     """One of the two separately trained copies: instruction -> one position (B, 3)."""
 
-    def __init__(self, encoder: nn.Module):
+    def __init__(self, encoder: SentenceEncoder):
         super().__init__()
         self.encoder = encoder
         self.head = SlotDirectionHead(encoder.dim)
@@ -166,14 +188,11 @@ class BiskBaseline(nn.Module):
     is the source tower's prediction and `source_logits` rank blocks by distance to it.
     """
 
-    def __init__(self, encoder: str, cfg: ModelConfig, vocab_size: int):
+    def __init__(self, cfg: ModelConfig, vocab_size: int):
         super().__init__()
-        if encoder not in ENCODERS:
-            raise ValueError(
-                f"unknown baseline encoder '{encoder}': use one of {', '.join(ENCODERS)}"
-            )
-        self.source_tower = Tower(ENCODERS[encoder](cfg, vocab_size))
-        self.target_tower = Tower(ENCODERS[encoder](cfg, vocab_size))
+        encoder = ENCODERS[ModelKind(cfg.kind)]
+        self.source_tower = Tower(encoder(cfg, vocab_size))
+        self.target_tower = Tower(encoder(cfg, vocab_size))
         self.sentence_dim = self.target_tower.encoder.dim
         xavier_init(self)
 
@@ -202,16 +221,3 @@ class BiskBaseline(nn.Module):
             self.source_tower.encoder.clipped_parameters()
             + self.target_tower.encoder.clipped_parameters()
         )
-
-
-BASELINES = {"bisk-ffn": "ffn", "bisk-rnn": "rnn"}  # model.kind -> encoder
-
-
-def build_baseline(cfg: Config | ModelConfig, vocab_size: int) -> BiskBaseline:
-    """The baseline `model.kind` names (accepts the whole Config or its model section)."""
-    model_cfg = cfg.model if isinstance(cfg, Config) else cfg
-    if model_cfg.kind not in BASELINES:
-        raise ValueError(
-            f"unknown model.kind '{model_cfg.kind}': use source-target, {', '.join(BASELINES)}"
-        )
-    return BiskBaseline(BASELINES[model_cfg.kind], model_cfg, vocab_size)

@@ -1,0 +1,145 @@
+"""What every model family returns and meets, below all of them: `ModelOutput`, the
+`ModelFamily` contract, the shared initialisation, and how a prediction reads an output.
+
+Positions and offsets are in block lengths throughout.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import torch
+from torch import nn
+
+from blockmover.config import TargetLoss
+
+
+@dataclass
+class ModelOutput:
+    """Named outputs of a model. Every model's own output is whole; a SourceTargetModel asked for
+    a subset of its attention roles (non-joint training) leaves the other roles' outputs None.
+    Read a field that may be None through `need`, which says which one is missing."""
+
+    source_logits: torch.Tensor | None  # (B, N), padded blocks at -1e9
+    reference_logits: torch.Tensor | None  # (B, N)
+    offset_mean: torch.Tensor | None  # (B, 3): mu_o
+    block_positions: torch.Tensor  # (B, N, 3): the blocks, the values R takes
+    offset_sentence: torch.Tensor | None  # (B, D_s): what the offset MLP read (REINFORCE baseline)
+    source_word_weights: torch.Tensor | None = None  # (B, N, L), dual attention only
+    reference_word_weights: torch.Tensor | None = None
+    source_position: torch.Tensor | None = None  # (B, 3): a regressed source position (baselines)
+
+    def need(self, name: str) -> torch.Tensor:
+        """The field `name`, which must be present."""
+        value = getattr(self, name)
+        if value is None:
+            raise ValueError(f"this model output has no {name} (its role was not asked for)")
+        return value  # type: ignore[no-any-return]
+
+    @property
+    def source_probs(self) -> torch.Tensor:
+        return torch.softmax(self.need("source_logits"), dim=-1)  # (B, N)
+
+    @property
+    def reference_probs(self) -> torch.Tensor:
+        return torch.softmax(self.need("reference_logits"), dim=-1)  # (B, N)
+
+    @property
+    def expected_reference(self) -> torch.Tensor:
+        """E[R] = sum_i P(R = b_i) b_i: (B, 3)."""
+        return torch.einsum("bn,bnd->bd", self.reference_probs, self.block_positions)
+
+    @property
+    def expected_target(self) -> torch.Tensor:
+        """t_E = E[R] + E[O]: (B, 3)."""
+        return self.expected_reference + self.need("offset_mean")
+
+
+class ModelFamily(Protocol):
+    """The contract of every `model.kind` (an nn.Module; `model.registry.MODELS` builds them).
+
+    forward: words (B, L) ids (0 pads), lengths (B,), world (B, N, 3) metres, block_mask (B, N)
+    -> a whole ModelOutput. `sentence_dim` is D_s of `offset_sentence`, which sizes the REINFORCE
+    baseline; `clipped_parameters` are the ones gradient clipping applies to.
+    """
+
+    sentence_dim: int
+
+    def __call__(
+        self,
+        words: torch.Tensor,
+        lengths: torch.Tensor,
+        world: torch.Tensor,
+        block_mask: torch.Tensor,
+    ) -> ModelOutput: ...
+
+    def clipped_parameters(self) -> list[nn.Parameter]: ...
+
+    # The nn.Module methods the trainer and the loaders use.
+    def parameters(self, recurse: bool = True) -> Iterator[nn.Parameter]: ...
+
+    def state_dict(self, *args: Any, **kwargs: Any) -> dict[str, Any]: ...
+
+    def load_state_dict(self, *args: Any, **kwargs: Any) -> Any: ...
+
+    def to(self, *args: Any, **kwargs: Any) -> Any: ...
+
+    def train(self, mode: bool = True) -> Any: ...
+
+    def eval(self) -> Any: ...
+
+
+def xavier_init(module: nn.Module) -> None:
+    """Xavier-uniform on every weight matrix (embedding, LSTM, convolutions, linears), zero biases.
+
+    The paper uses "a generalized Xavier initialization"; the LSTM's forget-gate bias is set to 1
+    (ours), the usual way to keep early gradients flowing through time.
+    """
+    for name, param in module.named_parameters():
+        if param.dim() >= 2:
+            nn.init.xavier_uniform_(param)
+        elif "bias" in name:
+            nn.init.zeros_(param)
+            if "lstm" in name and "bias_ih" in name:
+                hidden = param.shape[0] // 4
+                param.data[hidden : 2 * hidden] = 1.0
+
+
+def expected_target(output: ModelOutput) -> torch.Tensor:
+    """The expectation model's prediction t_E = E[R] + mu_o: (B, 3) block lengths."""
+    return output.expected_target
+
+
+def most_probable_reference_target(output: ModelOutput) -> torch.Tensor:
+    """The sampling model's prediction r* + mu_o, r* the most probable reference: (B, 3)."""
+    chosen = output.reference_probs.argmax(-1)  # (B,)
+    rows = torch.arange(len(chosen))
+    return output.block_positions[rows, chosen] + output.need("offset_mean")
+
+
+TARGET_PREDICTIONS: dict[TargetLoss, Callable[[ModelOutput], torch.Tensor]] = {
+    TargetLoss.EXPECTATION: expected_target,
+    TargetLoss.SAMPLING: most_probable_reference_target,
+}
+"""`loss.target` -> how a model trained with it predicts the target (section "Inference")."""
+
+
+def predicted_target(output: ModelOutput, target_mode: TargetLoss | str) -> torch.Tensor:
+    """(B, 3) block lengths: t_E for expectation models, r* + mu_o for sampling models."""
+    return TARGET_PREDICTIONS[TargetLoss(target_mode)](output)
+
+
+def outputs_of(out: ModelOutput, target_mode: TargetLoss | str) -> dict[str, torch.Tensor]:
+    """What a prediction reads of a model's output (train's dev scoring and predict share it)."""
+    result = {
+        "source_probs": out.source_probs,
+        "reference_probs": out.reference_probs,
+        "offset": out.need("offset_mean"),
+        "target": predicted_target(out, target_mode),
+    }
+    if out.source_word_weights is not None:
+        result["source_word_weights"] = out.source_word_weights
+        result["reference_word_weights"] = out.need("reference_word_weights")
+    return result
