@@ -1,12 +1,18 @@
-"""Shared fixtures: the real data folder, tiny synthetic worlds, a tiny config."""
+"""Shared fixtures and fakes: the real data folder, the fake predictor of the server tests.
+
+Tiny configs and synthetic worlds are plain functions in `toys.py`.
+"""
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
 import pytest
 import torch
+
+from blockmover.constants import BLOCK_LENGTH
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "bisk2016"
@@ -24,3 +30,51 @@ def data_dir() -> Path:
 @pytest.fixture(autouse=True)
 def _seed() -> None:
     torch.manual_seed(0)
+
+
+class FakePredictor:
+    """The server's Predictor without a model. Source: the block with the largest x (P 0.9);
+    reference: the block with the smallest z (P 0.6); target: the source plus one block length
+    in x. Instructions containing 'fail:value' / 'fail:crash' / 'fail:type' / 'fail:nan' make it
+    misbehave in the ways a real model might. `calls` records every request."""
+
+    def __init__(self, max_blocks: int = 20) -> None:
+        self.max_blocks = max_blocks
+        self.calls: list[tuple[list[list[float]], str]] = []
+
+    def predict(self, world: list[list[float]], instruction: str) -> dict:
+        self.calls.append((world, instruction))
+        if "fail:value" in instruction:
+            raise ValueError("this model only takes blocks on the table")
+        if "fail:crash" in instruction:
+            raise RuntimeError("secret internal detail")
+        if "fail:type" in instruction:
+            return {"source": object()}
+        n = len(world)
+        source = max(range(n), key=lambda i: world[i][0])
+        reference = min(range(n), key=lambda i: world[i][2])
+
+        def peaked(chosen: int, p: float) -> list[float]:
+            return [1.0] if n == 1 else [p if i == chosen else (1 - p) / (n - 1) for i in range(n)]
+
+        x, y, z = world[source]
+        words = instruction.split()
+        result = {
+            "source": source,
+            "source_probs": peaked(source, 0.9),
+            "reference": reference,
+            "reference_probs": peaked(reference, 0.6),
+            "offset": [BLOCK_LENGTH, 0.0, 0.0],
+            "target": [x + BLOCK_LENGTH, y, z],
+            "unknown_words": [w for w in words if w.startswith("zz")],
+            "source_word_weights": [[w, 1.0 / (1 + i)] for i, w in enumerate(words)],
+        }
+        if "fail:nan" in instruction:
+            result["offset"] = [math.nan, 0.0, 0.0]
+        return result
+
+
+@pytest.fixture(scope="session")
+def fake_predictor() -> type[FakePredictor]:
+    """The FakePredictor class: call it (optionally with max_blocks) for a fresh one."""
+    return FakePredictor

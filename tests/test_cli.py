@@ -5,15 +5,23 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import shutil
 import statistics
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+import torch
+from safetensors.torch import save_file
 from toys import TINY
 from typer.testing import CliRunner
 
+from blockmover.checkpoint import BEST, load_weights
 from blockmover.cli import app
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.data import load_split, make_batch
+from blockmover.predict import load_run, run_model
 
 runner = CliRunner()
 TINY_SET = [
@@ -78,6 +86,7 @@ def tiny_run(tmp_path_factory, data_dir):
     return run
 
 
+@pytest.mark.slow
 def test_train_leaves_a_run_folder(tiny_run):
     names = {p.name for p in tiny_run.iterdir()}
     assert {
@@ -93,6 +102,7 @@ def test_train_leaves_a_run_folder(tiny_run):
     assert {"commit", "torch", "blockmover", "data_sha256", "device", "threads"} <= set(provenance)
 
 
+@pytest.mark.slow
 def test_predict_and_evaluate_agree_with_an_independent_scorer(tiny_run, data_dir, tmp_path):
     preds = tmp_path / "p.jsonl"
     _run(
@@ -114,17 +124,40 @@ def test_predict_and_evaluate_agree_with_an_independent_scorer(tiny_run, data_di
         assert metrics[key] == pytest.approx(value, abs=1e-3), key
 
 
-def test_ensemble_of_two_runs(tiny_run, data_dir):
-    printed = _run(
-        "evaluate", str(tiny_run), str(tiny_run), "--split", "dev", "--data-dir", str(data_dir)
-    )
-    single = _run("evaluate", str(tiny_run), "--split", "dev", "--data-dir", str(data_dir))
-    a, b = (json.loads(s.strip().splitlines()[-1]) for s in (printed, single))
-    assert a["source_acc"] == pytest.approx(b["source_acc"]) and a["target_mean"] == pytest.approx(
-        b["target_mean"]
-    )
+@pytest.mark.slow
+def test_ensemble_averages_two_different_runs(tiny_run, data_dir, tmp_path):
+    """An ensemble of the run and a perturbed copy of it: `evaluate` gives what averaging the
+    two members' source probabilities and targets by hand gives, and differs from each alone."""
+    other = tmp_path / "other"
+    shutil.copytree(tiny_run, other)
+    state, meta = load_weights(tiny_run / BEST)
+    generator = torch.Generator().manual_seed(0)
+    noisy = {k: v + 0.3 * torch.randn(v.shape, generator=generator) for k, v in state.items()}
+    save_file(noisy, str(other / BEST), metadata={k: json.dumps(v) for k, v in meta.items()})
+
+    def scores(*runs):
+        printed = _run("evaluate", *map(str, runs), "--split", "dev", "--data-dir", str(data_dir))
+        return json.loads(printed.strip().splitlines()[-1])
+
+    members = [load_run(tiny_run), load_run(other)]
+    examples = load_split("dev", data_dir)
+    batch = make_batch(examples, members[0].vocab)
+    outs = [run_model(m, batch) for m in members]
+    source = torch.stack([o["source_probs"] for o in outs]).mean(0).argmax(-1)
+    target = torch.stack([o["target"] for o in outs]).mean(0) * BLOCK_LENGTH  # metres
+    true_target = torch.tensor(np.stack([ex.target for ex in examples]), dtype=torch.float32)
+    by_hand = {
+        "source_acc": (source == batch.source).float().mean().item(),
+        "target_mean": (torch.linalg.vector_norm(target - true_target, dim=-1).mean()).item()
+        / BLOCK_LENGTH,
+    }
+    ensemble, one, two = scores(tiny_run, other), scores(tiny_run), scores(other)
+    for key, value in by_hand.items():
+        assert ensemble[key] == pytest.approx(value, abs=1e-4), key
+    assert ensemble["target_mean"] not in (one["target_mean"], two["target_mean"])
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers_and_resume(tmp_path, data_dir, tiny_run):
     """A run stopped after one epoch and continued ends where an uninterrupted run ends."""
     run = tmp_path / "resumed"
@@ -140,6 +173,7 @@ def test_same_seed_same_numbers_and_resume(tmp_path, data_dir, tiny_run):
         )
 
 
+@pytest.mark.slow
 def test_predict_one_world_from_stdin(tiny_run, tmp_path):
     world = tmp_path / "world.json"
     world.write_text(json.dumps([[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.3], [-0.4, 0.0762, 0.2]]))
@@ -167,6 +201,11 @@ def test_clear_errors(tmp_path, data_dir):
         ["train", "--out", str(tmp_path / "y"), "--data-dir", str(tmp_path / "none"), *TINY_SET],
     )
     assert missing.exit_code == 2 and "trainset_blank.json.gz" in missing.output
+    typo = runner.invoke(
+        app, ["train", "--out", str(tmp_path / "z"), "--set", "loss.target=samplng"]
+    )
+    assert typo.exit_code == 2 and "expectation, sampling" in typo.output
+    assert not (tmp_path / "z").exists()  # refused when the config loads, before any training
 
 
 def test_console_script_help():

@@ -16,7 +16,6 @@ import pytest
 from blockmover import download
 from blockmover.download import DATA_FILES, DataError, data_dir, data_file
 
-REAL = Path("/work/shared/data/bisk2016")
 NAME = "devset_blank.json.gz"  # small; its real checksum is pinned in DATA_FILES
 
 
@@ -59,16 +58,22 @@ def _cache() -> Path:
     return folder
 
 
-def _corrupt_copy(dst: Path) -> None:
-    data = bytearray((REAL / NAME).read_bytes())
+@pytest.fixture
+def real(data_dir) -> Path:
+    """The real data folder (the test skips where it is absent)."""
+    return data_dir
+
+
+def _corrupt_copy(real: Path, dst: Path) -> None:
+    data = bytearray((real / NAME).read_bytes())
     data[len(data) // 2] ^= 0xFF
     dst.write_bytes(bytes(data))
 
 
-def test_pins_match_shared_data():
-    assert set(DATA_FILES) == {p.name for p in REAL.glob("*.json.gz")}
+def test_pins_match_shared_data(real):
+    assert set(DATA_FILES) == {p.name for p in real.glob("*.json.gz")}
     for name, digest in DATA_FILES.items():
-        assert hashlib.sha256((REAL / name).read_bytes()).hexdigest() == digest
+        assert hashlib.sha256((real / name).read_bytes()).hexdigest() == digest
 
 
 def test_data_dir_resolution(tmp_path, monkeypatch):
@@ -79,26 +84,26 @@ def test_data_dir_resolution(tmp_path, monkeypatch):
     assert data_dir(str(tmp_path / "arg")) == (tmp_path / "arg", False)
 
 
-def test_download_into_empty_cache(served):
-    shutil.copyfile(REAL / NAME, served / NAME)
+def test_download_into_empty_cache(served, real):
+    shutil.copyfile(real / NAME, served / NAME)
     path = data_file(NAME, progress=False)
     assert path == _cache() / NAME
-    assert path.read_bytes() == (REAL / NAME).read_bytes()
+    assert path.read_bytes() == (real / NAME).read_bytes()
     assert sorted(p.name for p in _cache().iterdir()) == [NAME]
     # a second call finds the verified copy and does not download again
     (served / NAME).unlink()
     assert data_file(NAME) == path
 
 
-def test_download_with_progress_bar(served, capsys):
-    shutil.copyfile(REAL / NAME, served / NAME)
+def test_download_with_progress_bar(served, capsys, real):
+    shutil.copyfile(real / NAME, served / NAME)
     path = data_file(NAME, progress=True)
-    assert path.read_bytes() == (REAL / NAME).read_bytes()
+    assert path.read_bytes() == (real / NAME).read_bytes()
     assert capsys.readouterr().out == ""  # progress goes to stderr only
 
 
-def test_corrupt_download_leaves_nothing(served):
-    _corrupt_copy(served / NAME)
+def test_corrupt_download_leaves_nothing(served, real):
+    _corrupt_copy(real, served / NAME)
     with pytest.raises(DataError) as err:
         data_file(NAME, progress=False)
     msg = str(err.value)
@@ -154,14 +159,14 @@ def test_interrupted_download_leaves_nothing(monkeypatch):
     assert list(_cache().iterdir()) == []
 
 
-def test_corrupt_cache_file_replaced(served):
-    shutil.copyfile(REAL / NAME, served / NAME)
+def test_corrupt_cache_file_replaced(served, real):
+    shutil.copyfile(real / NAME, served / NAME)
     cache = _cache()
     cache.mkdir(parents=True)
-    _corrupt_copy(cache / NAME)
+    _corrupt_copy(real, cache / NAME)
     path = data_file(NAME, progress=False)
     assert path == cache / NAME
-    assert path.read_bytes() == (REAL / NAME).read_bytes()
+    assert path.read_bytes() == (real / NAME).read_bytes()
     assert sorted(p.name for p in cache.iterdir()) == [NAME]
 
 
@@ -170,11 +175,11 @@ def test_cache_missing_and_download_off():
         data_file(NAME, download=False)
 
 
-def test_explicit_dir_good(tmp_path, monkeypatch):
+def test_explicit_dir_good(tmp_path, monkeypatch, real):
     calls = []
     user = tmp_path / "user"
     user.mkdir()
-    shutil.copyfile(REAL / NAME, user / NAME)
+    shutil.copyfile(real / NAME, user / NAME)
     orig = hashlib.sha256
     monkeypatch.setattr(download.hashlib, "sha256", lambda: calls.append(1) or orig())
     assert data_file(NAME, user) == user / NAME
@@ -199,10 +204,10 @@ def test_explicit_dir_missing_folder(tmp_path):
         data_file(NAME, tmp_path / "nope")
 
 
-def test_env_dir_corrupt(tmp_path, monkeypatch):
+def test_env_dir_corrupt(tmp_path, monkeypatch, real):
     user = tmp_path / "user"
     user.mkdir()
-    _corrupt_copy(user / NAME)
+    _corrupt_copy(real, user / NAME)
     monkeypatch.setenv("BLOCKMOVER_DATA", str(user))
     with pytest.raises(DataError) as err:
         data_file(NAME)
@@ -211,10 +216,10 @@ def test_env_dir_corrupt(tmp_path, monkeypatch):
     assert (user / NAME).exists()  # the user's file is left alone
 
 
-def test_explicit_dir_corrupt(tmp_path):
+def test_explicit_dir_corrupt(tmp_path, real):
     user = tmp_path / "user"
     user.mkdir()
-    _corrupt_copy(user / NAME)
+    _corrupt_copy(real, user / NAME)
     with pytest.raises(DataError) as err:
         data_file(NAME, user)
     msg = str(err.value)

@@ -47,6 +47,7 @@ def _reproduce_small(root, data_dir):
     )
 
 
+@pytest.mark.slow
 def test_trains_everything_and_writes_the_tables(reproduced):
     root, report = reproduced
     assert sorted(report.training.trained) == ["full-0", "full-1", "sampling-0", "sampling-1"]
@@ -73,6 +74,7 @@ def test_trains_everything_and_writes_the_tables(reproduced):
     assert table2.count("*paper*") >= 4
 
 
+@pytest.mark.slow
 def test_results_json_agrees_with_the_run_folders(reproduced):
     root, _ = reproduced
     records = json.loads((root / "results" / "results.json").read_text())
@@ -95,6 +97,7 @@ def test_results_json_agrees_with_the_run_folders(reproduced):
     assert by[(1, "full", "target_mean")]["ci95"] is None  # intervals only on Table 2's headline
 
 
+@pytest.mark.slow
 def test_a_second_run_trains_nothing(reproduced, data_dir):
     root, _ = reproduced
     watched = [
@@ -108,6 +111,7 @@ def test_a_second_run_trains_nothing(reproduced, data_dir):
     assert {p: p.stat().st_mtime_ns for p in watched} == before  # nor re-scored
 
 
+@pytest.mark.slow
 def test_a_half_trained_run_is_finished_and_a_broken_one_reported(tmp_path, data_dir):
     runs = tmp_path / "runs"
     common = dict(out=tmp_path / "results", runs=runs, jobs=2, data_dir=data_dir)
@@ -133,6 +137,7 @@ def test_a_half_trained_run_is_finished_and_a_broken_one_reported(tmp_path, data
     assert "| Full Model (Expectation) | 1 |" in table1  # the failed run is left out
 
 
+@pytest.mark.slow
 def test_cli_refuses_to_reuse_a_folder_of_another_config(reproduced, data_dir, tmp_path):
     root, _ = reproduced
     result = runner.invoke(
@@ -159,6 +164,7 @@ def test_cli_refuses_to_reuse_a_folder_of_another_config(reproduced, data_dir, t
     assert bad.exit_code == 2 and "full" in bad.output
 
 
+@pytest.mark.slow
 def test_evaluate_bootstrap_uses_the_same_intervals(reproduced, data_dir):
     root, _ = reproduced
     run = root / "runs" / "full-0"

@@ -4,51 +4,13 @@ kind of bad request (each a 4xx with a JSON message, never a 500), predictor fai
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 from fastapi.testclient import TestClient
 
+from blockmover.constants import BLOCK_LENGTH as SIDE
+from blockmover.constants import TABLE_Y
 from blockmover.serve import MAX_BODY_BYTES, create_app
-
-SIDE = 0.1524
-TABLE_Y = 0.0762
-
-
-class FakePredictor:
-    """Source: the block with the largest x; reference: the same block; target one block
-    length to its right. Instructions containing 'fail:value' / 'fail:crash' / 'fail:type' /
-    'fail:nan' make it misbehave in the ways a real model might."""
-
-    def __init__(self, max_blocks: int = 20) -> None:
-        self.max_blocks = max_blocks
-        self.calls: list[tuple[list[list[float]], str]] = []
-
-    def predict(self, world: list[list[float]], instruction: str) -> dict:
-        self.calls.append((world, instruction))
-        if "fail:value" in instruction:
-            raise ValueError("this model only takes blocks on the table")
-        if "fail:crash" in instruction:
-            raise RuntimeError("secret internal detail")
-        if "fail:type" in instruction:
-            return {"source": object()}  # type: ignore[dict-item]
-        n = len(world)
-        source = max(range(n), key=lambda i: world[i][0])
-        probs = [1.0 / n] * n
-        x, y, z = world[source]
-        result = {
-            "source": source,
-            "source_probs": probs,
-            "reference": source,
-            "reference_probs": probs,
-            "offset": [SIDE, 0.0, 0.0],
-            "target": [x + SIDE, y, z],
-            "unknown_words": [w for w in instruction.split() if w.startswith("zz")],
-            "source_word_weights": [[w, 1.0] for w in instruction.split()],
-        }
-        if "fail:nan" in instruction:
-            result["offset"] = [math.nan, 0.0, 0.0]
-        return result
 
 
 def world(n: int = 4) -> list[list[float]]:
@@ -85,12 +47,12 @@ SCENES = {
 
 
 @pytest.fixture()
-def predictor() -> FakePredictor:
-    return FakePredictor()
+def predictor(fake_predictor):
+    return fake_predictor()
 
 
 @pytest.fixture()
-def client(predictor: FakePredictor) -> TestClient:
+def client(predictor) -> TestClient:
     return TestClient(create_app(predictor, SCENES))
 
 
@@ -111,7 +73,7 @@ def assert_error(response, status: int, *fragments: str) -> str:
 # ---------------------------------------------------------------- good requests
 
 
-def test_predict_ok(client: TestClient, predictor: FakePredictor) -> None:
+def test_predict_ok(client: TestClient, predictor) -> None:
     w = world(4)
     r = client.post("/api/predict", json={"world": w, "instruction": "  move the zzfoo block  "})
     assert r.status_code == 200, r.text
@@ -215,14 +177,14 @@ BAD_BODIES = [
     [case[1:] for case in BAD_BODIES],
     ids=[case[0] for case in BAD_BODIES],
 )
-def test_bad_body(client: TestClient, predictor: FakePredictor, body, status, fragments) -> None:
+def test_bad_body(client: TestClient, predictor, body, status, fragments) -> None:
     r = client.post("/api/predict", json=body)
     assert_error(r, status, *fragments)
     assert predictor.calls == []
 
 
-def test_predictor_block_limit_is_honoured() -> None:
-    client = TestClient(create_app(FakePredictor(max_blocks=5)))
+def test_predictor_block_limit_is_honoured(fake_predictor) -> None:
+    client = TestClient(create_app(fake_predictor(max_blocks=5)))
     assert_error(
         client.post("/api/predict", json={"world": world(6), "instruction": "go"}),
         422,
@@ -232,8 +194,8 @@ def test_predictor_block_limit_is_honoured() -> None:
     assert client.post("/api/predict", json={"world": world(5), "instruction": "go"}).is_success
 
 
-def test_block_limit_never_above_20() -> None:
-    client = TestClient(create_app(FakePredictor(max_blocks=50)))
+def test_block_limit_never_above_20(fake_predictor) -> None:
+    client = TestClient(create_app(fake_predictor(max_blocks=50)))
     assert client.get("/api/health").json()["max_blocks"] == 20
     assert_error(client.post("/api/predict", json={"world": world(21), "instruction": "go"}), 422)
 
@@ -273,7 +235,7 @@ def test_wrong_content_type(client: TestClient, content_type: str | None) -> Non
     assert_error(r, 415, "application/json")
 
 
-def test_body_too_large_by_content_length(client: TestClient, predictor: FakePredictor) -> None:
+def test_body_too_large_by_content_length(client: TestClient, predictor) -> None:
     padding = "a" * MAX_BODY_BYTES
     r = client.post("/api/predict", json={"world": world(2), "instruction": "go", "pad": padding})
     assert_error(r, 413, "bytes")
@@ -376,8 +338,8 @@ def test_scene_item(client: TestClient) -> None:
     assert_error(client.get("/api/scenes/train/0"), 404, "unknown split")
 
 
-def test_no_scenes() -> None:
-    client = TestClient(create_app(FakePredictor()))
+def test_no_scenes(fake_predictor) -> None:
+    client = TestClient(create_app(fake_predictor()))
     assert client.get("/api/health").json()["splits"] == []
     assert client.get("/api/scenes").json() == {"split": None, "splits": [], "ids": []}
     assert_error(client.get("/api/scenes/dev/0"), 404, "unknown split")

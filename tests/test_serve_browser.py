@@ -16,12 +16,11 @@ from collections.abc import Iterator
 
 import pytest
 
+from blockmover.constants import BLOCK_LENGTH as SIDE
+from blockmover.constants import TABLE_Y
 from blockmover.serve import create_app
 
 pytestmark = pytest.mark.browser
-
-SIDE = 0.1524
-TABLE_Y = 0.0762
 
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -33,30 +32,6 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-
-
-class FakePredictor:
-    """Source: the block with the largest x; target: that block plus one block length in x."""
-
-    max_blocks = 20
-
-    def predict(self, world: list[list[float]], instruction: str) -> dict:
-        if "fail:value" in instruction:
-            raise ValueError("this model cannot take that world")
-        n = len(world)
-        source = max(range(n), key=lambda i: world[i][0])
-        reference = min(range(n), key=lambda i: world[i][2])
-        x, y, z = world[source]
-        return {
-            "source": source,
-            "source_probs": [0.9 if i == source else 0.1 / (n - 1) for i in range(n)],
-            "reference": reference,
-            "reference_probs": [0.6 if i == reference else 0.4 / (n - 1) for i in range(n)],
-            "offset": [SIDE, 0.0, 0.0],
-            "target": [x + SIDE, y, z],
-            "unknown_words": [w for w in instruction.split() if w.startswith("zz")],
-            "source_word_weights": [[w, 1.0 / (1 + i)] for i, w in enumerate(instruction.split())],
-        }
 
 
 def expected(world: list[list[float]]) -> tuple[int, float, float]:
@@ -118,11 +93,11 @@ def find_chromium() -> str | None:
 
 
 @pytest.fixture(scope="module")
-def base_url() -> Iterator[str]:
+def base_url(fake_predictor) -> Iterator[str]:
     import uvicorn
 
     config = uvicorn.Config(
-        create_app(FakePredictor(), SCENES), host="127.0.0.1", port=0, log_level="warning"
+        create_app(fake_predictor(), SCENES), host="127.0.0.1", port=0, log_level="warning"
     )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
@@ -268,7 +243,7 @@ def test_bad_input_shows_error(page) -> None:
 
     page.fill("#instruction", "fail:value please")
     page.click("#predict")
-    expect(error).to_contain_text("cannot take that world")
+    expect(error).to_contain_text("only takes blocks on the table")
     assert page.locator("#pred-target").count() == 0
 
     # A good request clears the error.

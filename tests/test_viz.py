@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -164,8 +165,18 @@ def test_svg_written(tmp_path: Path) -> None:
     out = viz.render_example(
         tmp_path / "ex.svg", WORLD, "a very long instruction " * 20, world_after=WORLD, **_kwargs()
     )
-    text = out.read_text()
-    assert "<svg" in text
+    root = ElementTree.fromstring(out.read_text())  # well-formed, and whole
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    png = viz.render_example(
+        tmp_path / "ex.png", WORLD, "a very long instruction " * 20, world_after=WORLD, **_kwargs()
+    )
+    height, width = imread(png).shape[:2]
+    # The same figure: the SVG's size in points is the PNG's in pixels at its dpi.
+    ratio = float(root.get("width").removesuffix("pt")) / float(
+        root.get("height").removesuffix("pt")
+    )
+    assert ratio == pytest.approx(width / height, rel=1e-3)
+    assert len(root.findall(".//{http://www.w3.org/2000/svg}path")) > len(WORLD)  # drawn blocks
 
 
 @pytest.mark.parametrize("name", ["ex.pdf", "ex.jpg", "ex"])
