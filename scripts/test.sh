@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The test suite on a fresh machine: install, lint, then pytest. Where apt is usable (root on
+# The test suite on a fresh machine: install, lint, check formatting and types, then pytest. Where apt is usable (root on
 # Debian), Debian's chromium is installed so the browser test of the page runs instead of skipping.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -9,4 +9,6 @@ if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt
     || echo "chromium could not be installed; the browser test will skip"
 fi
 .venv/bin/ruff check src tests benchmarks
+.venv/bin/ruff format --check src tests benchmarks
+.venv/bin/mypy
 .venv/bin/python -m pytest -q "$@"

@@ -73,7 +73,7 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
 
 def load_state(path: Path) -> dict[str, Any]:
     try:
-        return torch.load(path, weights_only=True)  # type: ignore[no-any-return]
+        return torch.load(path, weights_only=True)
     except (OSError, RuntimeError, EOFError) as err:
         raise CheckpointError(
             f"{path}: cannot read this resume state ({err}); delete the run folder to start over"

@@ -317,7 +317,7 @@ def _plain(value: Any) -> Any:
 
 def config_to_dict(cfg: Config) -> dict[str, Any]:
     """Plain dict of plain types, choices as their strings (for YAML, checkpoints, provenance)."""
-    return _plain(dataclasses.asdict(cfg))  # type: ignore[no-any-return]
+    return _plain(dataclasses.asdict(cfg))
 
 
 def config_from_dict(values: dict[str, Any]) -> Config:

@@ -36,7 +36,7 @@ class ModelOutput:
         value = getattr(self, name)
         if value is None:
             raise ValueError(f"this model output has no {name} (its role was not asked for)")
-        return value  # type: ignore[no-any-return]
+        return value
 
     @property
     def source_probs(self) -> torch.Tensor:
