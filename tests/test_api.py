@@ -45,6 +45,8 @@ def test_predict_on_a_hand_made_world(name):
     assert (result.source_word_weights is not None) == (name == "dual")
     if name == "dual":
         assert len(result.source_word_weights) == len(result.words)
+    assert type(result.target_mode) is str
+    assert result.target_mode == ("sampling" if name == "sampling" else "expectation")
     json.dumps(result.to_dict())  # JSON-ready
 
 

@@ -72,7 +72,7 @@ class BlockMover:
     def __init__(self, members: list[TrainedModel]):
         self.members = members
         self.vocab = members[0].vocab
-        self.target_mode = members[0].config.loss.target
+        self.target_mode = str(members[0].config.loss.target)  # a plain string in results
 
     def predict(self, world: list[list[float]], instruction: str) -> Result:
         return self.predict_many([world], [instruction])[0]
