@@ -128,8 +128,8 @@ def train(
         list[str] | None,
         typer.Option(
             "--set",
-            help="Override, e.g. train.epochs=10 (repeatable). `blockmover configs` lists the "
-            f"keys; the choices are {choices_help()}.",
+            help="Override, e.g. train.epochs=10 (repeatable; an unknown key lists the valid "
+            f"ones). The choices: {choices_help()}.",
         ),
     ] = None,
     data_dir: DataDir = None,
