@@ -158,7 +158,8 @@ class Criterion(nn.Module):
             **self._target(output, target, stage, generator),
         }
         w = self.weights
-        # Summed in this order (the source term, then the target's) so totals stay bit-identical.
+        # A fixed association, source + (target + baseline): a float sum depends on it, and the
+        # losses logged in existing run folders were summed this way.
         total = w["source"] * losses["source"] + (
             w["target"] * losses["target"] + w["baseline"] * losses["baseline"]
         )
@@ -167,7 +168,7 @@ class Criterion(nn.Module):
     def _target(
         self, output: ModelOutput, target: torch.Tensor, stage: Stage, generator: torch.Generator
     ) -> dict[str, torch.Tensor]:
-        """ "target", "baseline" and "target_distance" of one stage."""
+        """The "target", "baseline" and "target_distance" entries of one stage."""
         zero = target.new_zeros(())
         if stage.samples == 0:
             loss = expectation_loss(output, target)
