@@ -2,8 +2,8 @@
 
 Errors a user can fix (bad data folder, unknown config key, missing run: every
 `blockmover.errors.BlockmoverError`) end the command with one line `error: ...` on stderr and
-exit code 2, never a traceback; anything else is a bug and keeps its traceback. Progress goes to stderr; results and
-JSON go to stdout.
+exit code 2, never a traceback; anything else is a bug and keeps its traceback. Progress goes
+to stderr; results and JSON go to stdout.
 """
 
 from __future__ import annotations

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from blockmover.config import LossConfig, SourceLoss, TargetLoss
+from blockmover.errors import ConfigError
 from blockmover.model.output import ModelOutput
 
 
@@ -65,7 +66,10 @@ def source_position_loss(output: ModelOutput, source: torch.Tensor) -> torch.Ten
     """Squared distance between the predicted source position (B, 3) and the gold source block,
     in block lengths, mean over the batch (Bisk et al. 2016's end-to-end models regress positions)."""
     if output.source_position is None:
-        raise ValueError("loss.source: position needs a model that predicts a source position")
+        raise ConfigError(
+            "loss.source: position needs a model that regresses a source position "
+            "(model.kind bisk-ffn or bisk-rnn); use loss.source: nll"
+        )
     rows = torch.arange(len(source), device=source.device)
     gold = output.block_positions[rows, source]  # (B, 3)
     return ((gold - output.source_position) ** 2).sum(-1).mean()
