@@ -5,8 +5,9 @@ says, valid data accepted, invalid data refused. Bounded so that it stays within
 from __future__ import annotations
 
 import pytest
+from conftest import FakePredictor
 from hypothesis import HealthCheck, settings
-from test_serve_api import SCENES, FakePredictor
+from test_serve_api import SCENES
 from toys import SENTENCES, tiny_config
 
 from blockmover.api import BlockMover, DictPredictor

@@ -7,8 +7,9 @@ from __future__ import annotations
 import json
 
 import pytest
+from conftest import FakePredictor
 from fastapi.testclient import TestClient
-from test_serve_api import SCENES, FakePredictor, assert_error
+from test_serve_api import SCENES, assert_error
 
 from blockmover.constants import MAX_BLOCKS, TABLE_Y, WORLD_LIMITS
 from blockmover.serve import LOOPBACK_HOSTS, allowed_hosts, create_app
@@ -355,9 +356,9 @@ def test_schema_states_the_world_limits(openapi: dict) -> None:
     world = openapi["components"]["schemas"]["PredictRequest"]["properties"]["world"]
     assert (world["minItems"], world["maxItems"]) == (1, MAX_BLOCKS)
     x, y, z = world["items"]["prefixItems"]
-    assert (x["minimum"], x["maximum"]) == (-WORLD_LIMITS["x"], WORLD_LIMITS["x"])
+    assert (x["minimum"], x["maximum"]) == WORLD_LIMITS["x"]
     assert (y["minimum"], y["maximum"]) == WORLD_LIMITS["y"]
-    assert (z["minimum"], z["maximum"]) == (-WORLD_LIMITS["z"], WORLD_LIMITS["z"])
+    assert (z["minimum"], z["maximum"]) == WORLD_LIMITS["z"]
     assert {x["type"], y["type"], z["type"]} == {"number"}  # JSON booleans and strings are not
     assert world["items"]["items"] is False and world["items"]["minItems"] == 3
 

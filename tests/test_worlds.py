@@ -214,7 +214,7 @@ def test_good_world_and_scene_files(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- properties of the check
 
-x_or_z = st.floats(-WORLD_LIMITS["x"], WORLD_LIMITS["x"], allow_nan=False)
+x_or_z = st.floats(*WORLD_LIMITS["x"], allow_nan=False)
 height = st.floats(*WORLD_LIMITS["y"], allow_nan=False)
 blocks = st.tuples(x_or_z, height, x_or_z).map(list)
 worlds = st.lists(blocks, min_size=1, max_size=MAX_BLOCKS)

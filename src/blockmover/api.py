@@ -19,8 +19,11 @@ import torch
 from blockmover import worlds
 from blockmover.constants import MAX_BLOCKS
 from blockmover.data import collate
+from blockmover.errors import InputError
 from blockmover.evaluate import load_runs
 from blockmover.predict import TrainedModel, predict
+
+__all__ = ["MAX_BLOCKS", "BlockMover", "DictPredictor", "Result", "check_world", "load"]
 
 
 @dataclass
@@ -57,7 +60,7 @@ class BlockMover:
     def __init__(self, members: list[TrainedModel]):
         self.members = members
         self.vocab = members[0].vocab
-        self.target_mode = members[0].config.loss.target
+        self.target_mode = str(members[0].config.loss.target)  # a plain string in results
 
     def predict(self, world: list[list[float]], instruction: str) -> Result:
         return self.predict_many([world], [instruction])[0]
@@ -67,21 +70,25 @@ class BlockMover:
     ) -> list[Result]:
         """Batched: one forward pass per member for all the instructions."""
         if len(worlds) != len(instructions):
-            raise ValueError(f"{len(worlds)} worlds but {len(instructions)} instructions")
+            raise InputError(f"{len(worlds)} worlds but {len(instructions)} instructions")
         arrays = [check_world(w) for w in worlds]
         for text in instructions:
             if not isinstance(text, str) or not text.strip():
-                raise ValueError("an instruction is a non-empty string")
+                raise InputError("an instruction is a non-empty string")
         batch = collate(arrays, [self.vocab.encode(t) for t in instructions])
         pred = predict(self.members, batch)
         results = []
         for i, (array, text) in enumerate(zip(arrays, instructions, strict=True)):
             n, words = len(array), self.vocab.tokens(text)
             weights = {}
-            if pred.source_word_weights is not None:
+            source_weights, reference_weights = (
+                pred.source_word_weights,
+                pred.reference_word_weights,
+            )
+            if source_weights is not None and reference_weights is not None:
                 weights = {
-                    "source_word_weights": _floats(pred.source_word_weights[i, : len(words)]),
-                    "reference_word_weights": _floats(pred.reference_word_weights[i, : len(words)]),
+                    "source_word_weights": _floats(source_weights[i, : len(words)]),
+                    "reference_word_weights": _floats(reference_weights[i, : len(words)]),
                 }
             results.append(
                 Result(

@@ -19,8 +19,9 @@ BOARD_HALF_EXTENT = 1.0
 MAX_BLOCKS = 20
 """The most blocks a world may hold (the data has 10; the Bisk et al. baselines' slots are 20)."""
 
-WORLD_LIMITS = {"x": 3.0, "y": (0.0, 3.0), "z": 3.0}
-"""Metres: what the world check accepts, |x| <= 3, 0 <= y <= 3, |z| <= 3."""
+WORLD_LIMITS: dict[str, tuple[float, float]] = {"x": (-3.0, 3.0), "y": (0.0, 3.0), "z": (-3.0, 3.0)}
+"""Metres, (lowest, highest) per axis: what the world check accepts, |x| <= 3, 0 <= y <= 3,
+|z| <= 3."""
 
 METRIC_COLUMNS = ("source_acc", "source_median", "source_mean", "target_median", "target_mean")
 """The paper's five metrics in the order of its tables."""

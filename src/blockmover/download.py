@@ -22,6 +22,8 @@ from pathlib import Path
 import pooch
 import requests
 
+from blockmover.errors import DataError
+
 __all__ = ["BASE_URL", "DATA_FILES", "DataError", "data_dir", "data_file", "file_url"]
 
 #: File name -> full sha256 of the published file.
@@ -41,10 +43,6 @@ ENV_DATA = "BLOCKMOVER_DATA"
 ENV_CACHE = "BLOCKMOVER_CACHE"
 ENV_URL = "BLOCKMOVER_DATA_URL"
 TIMEOUT = 30.0  # seconds, per network operation
-
-
-class DataError(Exception):
-    """A data file is missing, corrupt or cannot be fetched; the message says how to fix it."""
 
 
 def _env(name: str) -> str | None:

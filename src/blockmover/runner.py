@@ -31,6 +31,7 @@ from rich.text import Text
 
 from blockmover.checkpoint import BEST, METRICS, STATE, read_metrics
 from blockmover.config import ConfigError, config_from_dict, config_to_dict, load_config
+from blockmover.errors import InputError
 from blockmover.tables import Run, Scorer, build_tables
 
 HEADLINE = ("full", "sampling")  # Table 2's models: trained first
@@ -398,11 +399,11 @@ def reproduce(
     chosen = list(configs) if configs else available
     unknown = [c for c in chosen if c not in available]
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"--configs: {', '.join(unknown)} not among the table configs ({', '.join(available)})"
         )
     if seeds < 1:
-        raise ValueError("--seeds must be at least 1")
+        raise InputError("--seeds must be at least 1")
     began = time.perf_counter()
     specs = plan_runs(chosen, seeds, runs, overrides)
     training = train_runs(specs, jobs, data_dir, device, overrides, console)

@@ -186,18 +186,19 @@ def score_row(
     if row.ensemble:
         combine = scorer.best_combine(runs)
         scored = scorer.ensemble(runs, split, combine)
-        values = {m: scored.metrics[m] for m in row.columns}
+        values: dict[str, float | None] = {m: scored.metrics[m] for m in row.columns}
         result = RowResult(row, split, values, dict.fromkeys(row.columns), names, seeds)
         result.combine = combine
         if row.headline:
             result.ci95, result.ci_of = _intervals(scored, row.columns), "ensemble"
         return result
     per_run = {r.name: scorer.single(r, split).metrics for r in runs}
-    values, std = {}, {}
+    means: dict[str, float | None] = {}
+    std: dict[str, float | None] = {}
     for m in row.columns:
-        values[m], std[m] = mean_std([metrics[m] for metrics in per_run.values()])
+        means[m], std[m] = mean_std([metrics[m] for metrics in per_run.values()])
     by_metric = {m: {name: metrics[m] for name, metrics in per_run.items()} for m in row.columns}
-    result = RowResult(row, split, values, std, names, seeds, by_metric)
+    result = RowResult(row, split, means, std, names, seeds, by_metric)
     if row.headline:
         first = runs[0]  # seed 0 when it is there (runs are in seed order)
         result.ci95, result.ci_of = _intervals(scorer.single(first, split), row.columns), first.name
@@ -321,13 +322,13 @@ def build_tables(
     paths = {}
     for split, (number, rows) in TABLES.items():
         floors = scorer.floors(split) if any(not row.configs for row in rows) else {}
-        results = [
+        scored_rows = [
             floor_row(row, split, floors)
             if not row.configs
             else score_row(row, split, done, scorer)
             for row in rows
         ]
-        results = [r for r in results if r is not None]
+        results = [r for r in scored_rows if r is not None]
         scored = scorer.single(any_run, split) if any_run else None
         path = out_dir / f"table{number}.md"
         write_text(

@@ -47,9 +47,10 @@ from matplotlib.colors import LinearSegmentedColormap
 from matplotlib.figure import Figure
 from matplotlib.legend_handler import HandlerPatch
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Rectangle
+from matplotlib.patches import Circle, Patch, Rectangle
 
 from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT, TABLE_Y
+from blockmover.errors import InputError
 
 __all__ = [
     "EXAMPLE_DPI",
@@ -140,14 +141,14 @@ def stack_levels(world: np.ndarray) -> np.ndarray:
 def _as_world(world: Any, name: str = "world") -> np.ndarray:
     w = np.asarray(world, dtype=float)
     if w.ndim != 2 or w.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3) of block centres [x, y, z], got {w.shape}")
+        raise InputError(f"{name} must have shape (N, 3) of block centres [x, y, z], got {w.shape}")
     return w
 
 
 def _as_point(p: Any, name: str) -> np.ndarray:
     a = np.asarray(p, dtype=float).reshape(-1)
     if a.shape != (3,):
-        raise ValueError(f"{name} must be a position [x, y, z], got shape {a.shape}")
+        raise InputError(f"{name} must be a position [x, y, z], got shape {a.shape}")
     return a
 
 
@@ -155,14 +156,14 @@ def _check_index(i: Any, n: int, name: str) -> int:
     if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
         raise TypeError(f"{name} must be a block index (int), got {type(i).__name__}")
     if not 0 <= int(i) < n:
-        raise ValueError(f"{name}={i} is out of range for a world of {n} blocks")
+        raise InputError(f"{name}={i} is out of range for a world of {n} blocks")
     return int(i)
 
 
 def _format_for(path: Path) -> str:
     suffix = path.suffix.lower()
     if suffix not in (".png", ".svg"):
-        raise ValueError(
+        raise InputError(
             f"cannot choose an image format for {str(path)!r}: the file name must end in "
             f"'.png' or '.svg' (got {path.suffix or 'no suffix'!r})"
         )
@@ -235,7 +236,7 @@ def draw_board(
     if block_probs is not None:
         probs = np.asarray(block_probs, dtype=float).reshape(-1)
         if probs.shape != (n,):
-            raise ValueError(f"block_probs must have one value per block ({n}), got {probs.shape}")
+            raise InputError(f"block_probs must have one value per block ({n}), got {probs.shape}")
         top = float(np.nanmax(probs)) if n else 0.0
         probs = np.nan_to_num(probs / top if top > 0 else np.zeros(n), nan=0.0)
     src = None if source is None else _check_index(source, n, "source")
@@ -286,6 +287,7 @@ def _add(ax: Axes, artist: Artist) -> None:
     if isinstance(artist, Line2D):
         ax.add_line(artist)
     else:
+        assert isinstance(artist, Patch)  # MARKS draws lines and patches only
         ax.add_patch(artist)
 
 
@@ -301,7 +303,7 @@ def _after_world(
         return moved, source
     wa = _as_world(world_after, "world_after")
     if len(wa) != len(world_before):
-        raise ValueError(
+        raise InputError(
             f"world_after has {len(wa)} blocks but world_before has {len(world_before)}"
         )
     shift = np.linalg.norm(wa - world_before, axis=1)
@@ -364,7 +366,7 @@ def example_figure(
     if source_probs is not None:
         sp = np.asarray(source_probs, dtype=float).reshape(-1)
         if sp.shape != (n,):
-            raise ValueError(f"source_probs must have one value per block ({n}), got {sp.shape}")
+            raise InputError(f"source_probs must have one value per block ({n}), got {sp.shape}")
         src = int(np.argmax(sp)) if src is None and n else src
         p_source = None if src is None else float(sp[src])
     wa, moved = _after_world(wb, world_after, src, target)
@@ -376,7 +378,7 @@ def example_figure(
     drawn = set(draw_board(ax_b, wb, block_probs=reference_probs, source=src, true_source=true_source, title=before))  # fmt: skip
     drawn |= set(draw_board(ax_a, wa, target=target, true_target=true_target, title="after"))
     if moved is not None:
-        ax_a.add_patch(MARKS["old_place"].artist(wb[moved, 0], wb[moved, 2]))
+        _add(ax_a, MARKS["old_place"].artist(wb[moved, 0], wb[moved, 2]))
         drawn.add("old_place")
     _title(fig, instruction, subtitle)
     _legend(fig, drawn)
@@ -439,7 +441,7 @@ def render_split_examples(
 
 def _render_scored(result: Any, i: int, path: Path) -> Path:
     if not 0 <= i < len(result.examples):
-        raise ValueError(f"--index {i} is outside 0..{len(result.examples) - 1}")
+        raise InputError(f"--index {i} is outside 0..{len(result.examples) - 1}")
     ex, pred, errors = result.examples[i], result.prediction, result.errors
     verdict = "source correct" if errors["source_correct"][i] else "source wrong"
     subtitle = f"{ex.scene} move {ex.start} note {ex.note}: {verdict}, target error {errors['target_error'][i]:.2f} blocks"  # fmt: skip
@@ -530,8 +532,8 @@ def render_curves(path: str | Path, metrics: list[dict[str, Any]]) -> Path:
                 keys.append(k)
     loss_keys = [k for k in keys if k.endswith("_loss") or k == "loss"]
     loss_keys.sort(key=lambda k: (not k.startswith("train"), k))
-    acc_keys = [k for k in ("train_source_acc", "dev_source_acc") if k in keys]
-    tgt_keys = [
+    acc_keys: list[str] = [k for k in ("train_source_acc", "dev_source_acc") if k in keys]
+    tgt_keys: list[str] = [
         k
         for k in (
             "train_target_mean",
@@ -541,7 +543,7 @@ def render_curves(path: str | Path, metrics: list[dict[str, Any]]) -> Path:
         )
         if k in keys
     ]
-    panels = [
+    panels: list[tuple[str, str, list[str], float]] = [
         ("loss", "loss", loss_keys, 1.0),
         ("source accuracy", "accuracy (%)", acc_keys, 100.0),
         ("target distance", "distance (blocks)", tgt_keys, 1.0),

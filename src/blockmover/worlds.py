@@ -20,13 +20,14 @@ import zlib
 from pathlib import Path
 
 from blockmover.constants import MAX_BLOCKS, WORLD_LIMITS
+from blockmover.errors import InputError
 
 AXES = "xyz"
 
 
-class WorldError(ValueError):
+class WorldError(InputError):
     """A world that cannot be used; the message names the block and coordinate and says what is
-    allowed."""
+    allowed. An InputError, so also a ValueError (callers of check_world catch that)."""
 
 
 def _describe(value: object) -> str:
@@ -84,10 +85,11 @@ def check_world(world: object, max_blocks: int = MAX_BLOCKS) -> list[list[float]
             raise WorldError(f"block {i}: expected 3 numbers [x, y, z], got {len(block)}")
         x, y, z = (_number(v, f"block {i}, {axis}") for v, axis in zip(block, AXES, strict=True))
         for axis, value in (("x", x), ("z", z)):
-            if abs(value) > WORLD_LIMITS[axis]:
+            low, high = WORLD_LIMITS[axis]
+            if not low <= value <= high:
                 raise WorldError(
                     f"block {i}, {axis} = {value:g} is off the board "
-                    f"(|{axis}| must be at most {WORLD_LIMITS[axis]:g} m)"
+                    f"(|{axis}| must be at most {high:g} m)"
                 )
         if not low_y <= y <= high_y:
             raise WorldError(
@@ -126,7 +128,9 @@ def read_world(
     checked by `check_world`; WorldError naming the file if unusable."""
     if (world is None) == (scene is None):
         raise WorldError("give exactly one of --world FILE or --scene FILE")
-    path = Path(world or scene)
+    given = world if world is not None else scene
+    assert given is not None  # exactly one of the two was given
+    path = Path(given)
     text = _read_text(path)
     if not text.strip():
         raise WorldError(f"{path} is empty; it should hold a list of blocks [x, y, z]")

@@ -437,6 +437,7 @@ def create_app(
             schema = default_openapi()
             world = schema["components"]["schemas"]["PredictRequest"]["properties"]["world"]
             world["maxItems"] = max_blocks
+            app.openapi_schema = schema
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]

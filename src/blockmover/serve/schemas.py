@@ -25,8 +25,7 @@ Block = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 
 
 def _axis_schema(axis: str) -> dict[str, Any]:
-    limit = WORLD_LIMITS[axis]
-    low, high = limit if isinstance(limit, tuple) else (-limit, limit)
+    low, high = WORLD_LIMITS[axis]
     return {"type": "number", "minimum": low, "maximum": high, "title": axis}
 
 
