@@ -27,6 +27,12 @@ def data_dir() -> Path:
     return path
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # One intra-op thread: the test models are tiny, and on a busy 2-core machine two threads
+    # spin against other processes (the overfitting test takes minutes instead of seconds).
+    torch.set_num_threads(1)
+
+
 @pytest.fixture(autouse=True)
 def _seed() -> None:
     torch.manual_seed(0)
