@@ -19,7 +19,7 @@ PACKAGE = Path(blockmover.__file__).resolve().parent
 
 ORDER = [
     ["errors", "config", "constants", "download"],
-    ["data", "worlds"],
+    ["data", "worlds", "probes"],
     ["features"],
     ["model"],  # the package and every module in it
     ["losses", "metrics"],

@@ -155,6 +155,12 @@ class ModelConfig:
     feature_scale: float = 4.0  # ours (dev): block features are metres times this
     # bisk-ffn only: one-hot word positions read (Bisk 2016's 80-id input); longer ones are cut.
     max_words: int = 80
+    # Beyond the paper (README "Beyond the paper"; all off in the paper's configs):
+    relation_layers: int = 0  # layers of relation-aware attention over the blocks (relational.py)
+    relation_heads: int = 4
+    relational_features: bool = False  # ranks, level, column height, top flag, centre distance
+    exclude_source: bool = False  # P(R = b_i) weighed by 1 - P(S = b_i): the reference is another block
+    block_offset: bool = False  # the offset MLP also reads each candidate reference block
 
 
 @dataclass
@@ -170,6 +176,9 @@ class LossConfig:
     offset_std: float = 1.0  # ours: sigma of the offset Gaussian, block lengths
     source_weight: float = 5.0  # ours (dev): joint loss = source_weight * L_src + L_tgt
     source: SourceLoss = SourceLoss.NLL
+    # Beyond the paper: weight of -log P(R in gold references), a gold reference being a block
+    # the target touches (losses.gold_references); 0 leaves R latent, as in the paper.
+    reference_weight: float = 0.0
 
 
 @dataclass
@@ -186,6 +195,10 @@ class TrainConfig:
     global_noise_on: GlobalNoise = GlobalNoise.TARGET
     selection: Selection = Selection.COMBINED
     threads: int = 0  # 0: torch's default (all cores)
+    # Beyond the paper: probability of the left/right mirror augmentation (train.mirror_batch),
+    # and templated instructions added per train world (probes.synthetic_examples).
+    mirror: float = 0.0
+    synthetic: int = 0
 
 
 @dataclass

@@ -218,3 +218,20 @@ def make_batch(examples: list[Example], vocab: Vocab) -> Batch:
         [ex.source for ex in examples],
         [ex.target for ex in examples],
     )
+
+
+def mirror_table(words: list[str]) -> list[int]:
+    """For each vocabulary id, the id of its left/right (east/west) mirror image: itself when it
+    has no such word, UNK when the mirror word is not in the vocabulary ("leftward"). For the
+    mirror augmentation beyond the paper (`train.mirror`)."""
+    swap = {"left": "right", "right": "left", "east": "west", "west": "east"}
+    index = {w: i for i, w in enumerate(words)}
+    # left/right anywhere in a word ("leftmost"); east/west only as a compass word ("northwest",
+    # "easternmost", not "lowest").
+    pattern = re.compile(r"left|right|^(?:north|south)?(?:east|west)")
+    swap = {**swap, **{p + a: p + b for p in ("north", "south") for a, b in swap.items()}}
+    table = []
+    for i, word in enumerate(words):
+        mirrored = pattern.sub(lambda match: swap[match.group()], word)
+        table.append(i if mirrored == word else index.get(mirrored, UNK))
+    return table

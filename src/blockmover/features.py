@@ -49,3 +49,54 @@ def block_features(
     stacked = neighbour.any(dim=-1, keepdim=True).to(world.dtype)  # (B, N, 1)
     feats = torch.cat([world, to_corners, to_edges, stacked], dim=-1)  # (B, N, 12)
     return feats * block_mask[..., None]
+
+
+RELATIONAL_FEATURES = 7
+
+
+def relational_features(world: torch.Tensor, block_mask: torch.Tensor) -> torch.Tensor:
+    """(B, N, 3) metres, (B, N) mask -> (B, N, 7): features the paper's twelve lack (beyond the
+    paper, `model.relational_features`), for "the second from the left", "the tower", "the middle".
+
+    Ranks along x and z are the fraction of the world's other blocks with a smaller coordinate
+    (0 = leftmost / nearest the bottom of the image, 1 = rightmost / top); level is the height in
+    blocks; column height counts the blocks in the block's column; top flags the highest block of
+    its column; centre is the plane distance to (0, 0) in block lengths / 4.
+    """
+    blocks = world / BLOCK_LENGTH  # (B, N, 3)
+    pair = block_mask[:, None, :] & block_mask[:, :, None]  # (B, N, N)
+    others = pair.sum(-1).clamp(min=2).to(world.dtype) - 1  # (B, N)
+    delta = blocks[:, None, :, :] - blocks[:, :, None, :]  # (B, N, N, 3): b_j - b_i
+    smaller = (delta < -0.5) & pair[..., None]  # (B, N, N, 3): b_j clearly below b_i
+    rank = smaller.sum(2).to(world.dtype) / others[..., None]  # (B, N, 3)
+    plane = torch.linalg.vector_norm(delta[..., [0, 2]], dim=-1)  # (B, N, N)
+    column = (plane < 0.5) & pair  # includes the block itself
+    column_height = column.sum(-1).to(world.dtype)  # (B, N)
+    higher = (column & (delta[..., 1] > 0.5)).any(-1)  # (B, N): something on top
+    level = (blocks[..., 1] - 0.5).round()  # (B, N): 0 on the table
+    centre = torch.linalg.vector_norm(blocks[..., [0, 2]], dim=-1) / 4  # (B, N)
+    feats = torch.stack(
+        [rank[..., 0], rank[..., 2], level, column_height, (~higher).to(world.dtype), centre,
+         rank[..., 1]],
+        dim=-1,
+    )  # (B, N, 7)
+    return feats * block_mask[..., None]
+
+
+GOLD_OFFSETS = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, -1.0))
+"""Block lengths: where a target stands against the block it was placed by (on it, or beside it)."""
+GOLD_TOLERANCE = 0.25  # block lengths
+
+
+def gold_references(
+    world: torch.Tensor, target: torch.Tensor, source: torch.Tensor, block_mask: torch.Tensor
+) -> torch.Tensor:
+    """(B, N, 3), (B, 3) metres, (B,), (B, N) -> (B, N) bool: the gold reference blocks, those
+    other than the source that the target touches: target - block within GOLD_TOLERANCE of
+    (0, +1, 0), (+-1, 0, 0) or (0, 0, +-1) block lengths. An instruction may have none."""
+    delta = (target[:, None, :] - world) / BLOCK_LENGTH  # (B, N, 3)
+    offsets = world.new_tensor(GOLD_OFFSETS)  # (5, 3)
+    near = torch.linalg.vector_norm(delta[:, :, None, :] - offsets, dim=-1)  # (B, N, 5)
+    gold = (near <= GOLD_TOLERANCE).any(-1) & block_mask  # (B, N)
+    gold[torch.arange(len(source), device=source.device), source] = False
+    return gold

@@ -122,6 +122,19 @@ def sample_targets(
 LOSS_NAMES = ("source", "target", "baseline")
 
 
+def reference_loss(output: ModelOutput, gold: torch.Tensor) -> torch.Tensor:
+    """Beyond the paper: -log P(R in gold), the reference distribution told which blocks the
+    target touches, mean over the instructions that have a gold reference (zero if none has).
+    The paper leaves R latent; here it is weakly supervised (`loss.reference_weight`)."""
+    logits = output.need("reference_logits")  # (B, N)
+    has = gold.any(-1)  # (B,)
+    if not bool(has.any()):
+        return logits.sum() * 0.0
+    log_probs = torch.log_softmax(logits, -1)  # (B, N)
+    log_gold = torch.logsumexp(log_probs.masked_fill(~gold, float("-inf")), -1)  # (B,)
+    return -log_gold[has].mean()
+
+
 class Criterion(nn.Module):
     """Every loss of one batch, by name, and their weighted total (DETR's SetCriterion).
 
@@ -143,7 +156,12 @@ class Criterion(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.source_loss = build_source_loss(cfg.source)
-        self.weights = {"source": cfg.source_weight, "target": 1.0, "baseline": 1.0}
+        self.weights = {
+            "source": cfg.source_weight,
+            "target": 1.0,
+            "baseline": 1.0,
+            "reference": cfg.reference_weight,
+        }
         self.baseline = nn.Linear(sentence_dim, 1)
         nn.init.zeros_(self.baseline.weight)
         nn.init.zeros_(self.baseline.bias)
@@ -155,8 +173,11 @@ class Criterion(nn.Module):
         target: torch.Tensor,
         stage: Stage,
         generator: torch.Generator,
+        gold_reference: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        """`source` (B,) gold block indices, `target` (B, 3) gold positions in block lengths."""
+        """`source` (B,) gold block indices, `target` (B, 3) gold positions in block lengths,
+        `gold_reference` (B, N) the gold reference blocks (`features.gold_references`), read only
+        when `loss.reference_weight` > 0."""
         losses = {
             "source": self.source_loss(output, source),
             **self._target(output, target, stage, generator),
@@ -167,6 +188,11 @@ class Criterion(nn.Module):
         total = w["source"] * losses["source"] + (
             w["target"] * losses["target"] + w["baseline"] * losses["baseline"]
         )
+        if w["reference"] > 0:  # beyond the paper; absent, the paper's sum is untouched
+            if gold_reference is None:
+                raise ValueError("loss.reference_weight > 0 needs the gold reference blocks")
+            losses["reference"] = reference_loss(output, gold_reference)
+            total = total + w["reference"] * losses["reference"]
         return {**losses, "total": total}
 
     def _target(

@@ -49,13 +49,23 @@ from blockmover.config import (
     save_config,
 )
 from blockmover.constants import BLOCK_LENGTH
-from blockmover.data import SPLIT_FILES, Batch, Vocab, length_sorted_chunks, load_split, make_batch
+from blockmover.data import (
+    SPLIT_FILES,
+    Batch,
+    Vocab,
+    length_sorted_chunks,
+    load_split,
+    make_batch,
+    mirror_table,
+)
 from blockmover.download import DATA_FILES
 from blockmover.errors import TrainingError
+from blockmover.features import gold_references
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.metrics import compute_metrics
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.output import outputs_of
+from blockmover.probes import synthetic_examples
 
 __all__ = ["SELECTION", "TrainingError", "add_noise", "score_split", "selection_score", "train"]
 
@@ -112,7 +122,8 @@ def score_split(
     for rows in chunks:
         sub = batch.index(rows)
         out = model(sub.words, sub.lengths, sub.world, sub.block_mask)
-        losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator)
+        gold = _gold(sub, cfg)
+        losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator, gold)
         loss += losses["total"].item() * len(rows)
         predicted = outputs_of(out, cfg.loss.target)
         sources.append(predicted["source_probs"].argmax(-1))  # (C,)
@@ -197,8 +208,11 @@ def train(
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
     train_examples, dev_examples = load_split("train", data_dir), load_split("dev", data_dir)
+    if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in train worlds
+        train_examples = train_examples + synthetic_examples(train_examples, cfg.train.synthetic)
     vocab = Vocab.build([ex.instruction for ex in train_examples])
     train_batch = make_batch(train_examples, vocab)
+    mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
     dev_batch = make_batch(dev_examples, vocab).to(device)
 
     torch.manual_seed(cfg.seed)
@@ -234,7 +248,7 @@ def train(
             began = time.perf_counter()
             stage = schedule[epoch]
             losses = _train_epoch(
-                model, criterion, optimizer, train_batch, cfg, stage, generator, device
+                model, criterion, optimizer, train_batch, cfg, stage, generator, device, mirror_ids
             )
             dev = score_split(model, criterion, dev_batch, cfg, stage)
             eligible = stage == schedule[-1]  # a sampling model is chosen among sampling epochs
@@ -301,6 +315,34 @@ def length_bucketed_batches(
     return [batches[i] for i in torch.randperm(len(batches), generator=generator)]
 
 
+def mirror_batch(
+    batch: Batch, mirror_ids: torch.Tensor, p: float, generator: torch.Generator
+) -> Batch:
+    """Beyond the paper: each example, with probability p, mirrored in x (x -> -x, world and
+    target) with its left/right and east/west words swapped (`data.mirror_table`). The data's
+    "left" is the image's -x, so this preserves the labels; a z mirror would not ("top", "in
+    front of" name the image's +z and the stack's top alike)."""
+    flip = torch.rand(len(batch), generator=generator) < p  # (B,)
+    sign = torch.where(flip, -1.0, 1.0)  # (B,)
+    scale = 1.0 - (1.0 - sign)[:, None] * torch.tensor([1.0, 0.0, 0.0])  # (B, 3): -1 on x
+    words = torch.where(flip[:, None], mirror_ids[batch.words], batch.words)  # (B, L)
+    return Batch(
+        words,
+        batch.lengths,
+        batch.world * scale[:, None, :],  # (B, N, 3)
+        batch.block_mask,
+        batch.source,
+        batch.target * scale,  # (B, 3)
+    )
+
+
+def _gold(batch: Batch, cfg: Config) -> torch.Tensor | None:
+    """The gold reference blocks (B, N) when the reference loss is on, else None."""
+    if cfg.loss.reference_weight <= 0:
+        return None
+    return gold_references(batch.world, batch.target, batch.source, batch.block_mask)
+
+
 def _train_epoch(
     model: ModelFamily,
     criterion: Criterion,
@@ -310,6 +352,7 @@ def _train_epoch(
     stage: Stage,
     generator: torch.Generator,
     device: torch.device,
+    mirror_ids: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """One pass over the shuffled training set; returns mean losses."""
     model.train()
@@ -317,12 +360,16 @@ def _train_epoch(
     totals = torch.zeros(3)
     for rows in length_bucketed_batches(data.lengths, cfg.train.batch_size, generator):
         batch = data.index(rows)
+        if cfg.train.mirror > 0 and mirror_ids is not None:
+            batch = mirror_batch(batch, mirror_ids, cfg.train.mirror, generator)
+        gold = _gold(batch, cfg)  # from the world before the noise
         world, target = add_noise(batch.world, batch.target, cfg.train, generator)
         batch = Batch(batch.words, batch.lengths, world, batch.block_mask, batch.source, target).to(
             device
         )
         out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
-        losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator)
+        gold = None if gold is None else gold.to(device)
+        losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator, gold)
         loss = losses["total"]
         if not torch.isfinite(loss):
             raise TrainingError(

@@ -22,15 +22,30 @@ from torch import nn
 
 from blockmover.config import ModelConfig
 from blockmover.constants import BLOCK_LENGTH
-from blockmover.features import FEATURE_SETS, block_features
+from blockmover.features import (
+    FEATURE_SETS,
+    RELATIONAL_FEATURES,
+    block_features,
+    relational_features,
+)
 from blockmover.model.attention import ROLES, build_attention
 from blockmover.model.encoders import BlockEncoder, InstructionEncoder
 from blockmover.model.heads import OffsetHead, masked_logits
 from blockmover.model.output import ModelOutput, xavier_init
+from blockmover.model.relational import RelationEncoder
 
 
 class SourceTargetModel(nn.Module):
-    """The paper's model for one attention kind and feature set."""
+    """The paper's model for one attention kind and feature set.
+
+    Beyond the paper, each off by default (README "Beyond the paper"): `relational_features`
+    appends seven features to f_{b_i}; `relation_layers` > 0 passes the block embeddings c_i
+    through a RelationEncoder (blocks read the words and each other) before the bilinear scoring;
+    `exclude_source` adds log(1 - P(S = b_i)) (no gradient into the source) to the reference
+    logits, since a block is not placed against itself; `block_offset` gives each candidate
+    reference its own offset o_i = W_2 sigmoid(W_1 s + V c_i + a_1) + a_2, so that mu_o = E[o_R]
+    and t_E = E[R + o_R], instead of one offset from the sentence alone.
+    """
 
     def __init__(self, cfg: ModelConfig, vocab_size: int):
         super().__init__()
@@ -40,10 +55,21 @@ class SourceTargetModel(nn.Module):
         self.encoder = InstructionEncoder(
             vocab_size, cfg.embedding_dim, cfg.hidden_dim, cfg.dropout
         )
-        self.block_encoder = BlockEncoder(FEATURE_SETS[cfg.features], cfg.block_dim)
+        self.relational_features = cfg.relational_features
+        extra = RELATIONAL_FEATURES if cfg.relational_features else 0
+        self.block_encoder = BlockEncoder(FEATURE_SETS[cfg.features] + extra, cfg.block_dim)
+        self.relation: RelationEncoder | None = None
+        if cfg.relation_layers > 0:
+            self.relation = RelationEncoder(
+                cfg.block_dim, cfg.hidden_dim, cfg.relation_layers, cfg.relation_heads, cfg.dropout
+            )
+        self.exclude_source = cfg.exclude_source
         self.attention = build_attention(cfg)
         self.sentence_dim = self.attention.sentence_dim
         self.offset = OffsetHead(self.sentence_dim, cfg.offset_hidden)
+        self.block_offset: nn.Linear | None = None
+        if cfg.block_offset:  # V in o_i = W_2 sigmoid(W_1 s + V c_i + a_1) + a_2
+            self.block_offset = nn.Linear(cfg.block_dim, cfg.offset_hidden, bias=False)
         xavier_init(self)
 
     def forward(
@@ -60,18 +86,43 @@ class SourceTargetModel(nn.Module):
         hidden, last = self.encoder(words, lengths)  # (B, L, D), (B, D)
         feats = block_features(world, block_mask, self.features, self.board_half_extent)
         feats = feats * self.feature_scale  # (B, N, F)
+        if self.relational_features:
+            feats = torch.cat([feats, relational_features(world, block_mask)], -1)  # (B, N, F + 7)
         blocks = self.block_encoder(feats)  # (B, N, C)
+        if self.relation is not None:
+            blocks = self.relation(blocks, block_mask, world, hidden, word_mask)  # (B, N, C)
         attended = self.attention(hidden, word_mask, last, blocks, roles)
         sentence = attended.sentence
+        source_logits = _masked(attended.source_scores, block_mask)  # (B, N)
+        reference_logits = _masked(attended.reference_scores, block_mask)  # (B, N)
+        if self.exclude_source and source_logits is not None and reference_logits is not None:
+            not_source = 1.0 - torch.softmax(source_logits, -1).detach()  # (B, N)
+            reference_logits = reference_logits + torch.log(not_source.clamp(min=1e-4))
         return ModelOutput(
-            source_logits=_masked(attended.source_scores, block_mask),  # (B, N)
-            reference_logits=_masked(attended.reference_scores, block_mask),  # (B, N)
-            offset_mean=None if sentence is None else self.offset(sentence),  # (B, 3)
+            source_logits=source_logits,  # (B, N)
+            reference_logits=reference_logits,  # (B, N)
+            offset_mean=self._offset(sentence, blocks, reference_logits),  # (B, 3)
             block_positions=world / BLOCK_LENGTH,  # (B, N, 3) block lengths
             offset_sentence=sentence,
             source_word_weights=attended.source_word_weights,
             reference_word_weights=attended.reference_word_weights,
         )
+
+    def _offset(
+        self,
+        sentence: torch.Tensor | None,
+        blocks: torch.Tensor,
+        reference_logits: torch.Tensor | None,
+    ) -> torch.Tensor | None:
+        """mu_o (B, 3): from the sentence alone (the paper), or E[o_R] (`block_offset`)."""
+        if sentence is None:
+            return None
+        if self.block_offset is None or reference_logits is None:
+            return self.offset(sentence)  # (B, 3)
+        inner = self.offset.hidden(sentence)[:, None, :] + self.block_offset(blocks)  # (B, N, H)
+        per_block = self.offset.out(torch.sigmoid(inner))  # (B, N, 3): o_i
+        weights = torch.softmax(reference_logits, -1)  # (B, N): P(R = b_i)
+        return torch.einsum("bn,bnd->bd", weights, per_block)  # (B, 3)
 
     def clipped_parameters(self) -> list[nn.Parameter]:
         """The LSTM's parameters: the paper clips gradients there."""

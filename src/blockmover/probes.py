@@ -1,0 +1,200 @@
+"""A probe set: clear, templated instructions whose answers follow from the geometry alone.
+
+The crowd's sentences mix habits with meaning; a probe asks one thing plainly ("move the
+leftmost block to the right of the block nearest the centre") in a real world of the train or
+dev split, and its answer is computed from the blocks' positions. It shows whether a model
+understands the words. Probes are never built from test worlds.
+
+Axes as in the data: "left"/"right" is -x/+x, "top"/"bottom" of the board is +z/-z, "on top of" is
+one level up (+y). A descriptor is used only where its block is unambiguous: the winner beats the
+runner-up by at least `MARGIN` block lengths.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.data import Example
+
+MARGIN = 0.75  # block lengths between the described block and the next candidate
+
+
+@dataclass(frozen=True)
+class Probe:
+    """One templated instruction in a world (metres); `source` and `target` are its answers."""
+
+    split: str
+    scene: str
+    start: int
+    kind: str
+    instruction: str
+    world: list[list[float]]
+    source: int
+    target: list[float]
+
+
+def _clear(world: np.ndarray) -> np.ndarray:
+    """(N,) bool: nothing stands on the block."""
+    plane = np.linalg.norm(world[:, None, [0, 2]] - world[None, :, [0, 2]], axis=-1)  # (N, N)
+    above = (plane < BLOCK_LENGTH / 2) & (world[None, :, 1] > world[:, None, 1] + BLOCK_LENGTH / 2)
+    return ~above.any(axis=1)
+
+
+def _extreme(values: np.ndarray, candidates: np.ndarray, largest: bool) -> int | None:
+    """Index of the clear winner of `values` among `candidates` (bool), or None."""
+    idx = np.flatnonzero(candidates)
+    if len(idx) < 2:
+        return None
+    order = idx[np.argsort(-values[idx] if largest else values[idx], kind="stable")]
+    gap = abs(values[order[0]] - values[order[1]]) / BLOCK_LENGTH
+    return int(order[0]) if gap >= MARGIN else None
+
+
+def _ranked(values: np.ndarray, candidates: np.ndarray, largest: bool, rank: int) -> int | None:
+    """Index of the `rank`-th (0 = first) of `values` among `candidates`, when it is clearly apart
+    from its neighbours in that order, or None."""
+    idx = np.flatnonzero(candidates)
+    if len(idx) < rank + 2:
+        return None
+    order = idx[np.argsort(-values[idx] if largest else values[idx], kind="stable")]
+    gaps = np.abs(np.diff(values[order])) / BLOCK_LENGTH  # between consecutive blocks
+    if gaps[rank] < MARGIN or (rank > 0 and gaps[rank - 1] < MARGIN):
+        return None
+    return int(order[rank])
+
+
+# Descriptors: name -> (phrasings, function(world, candidates) -> index or None). Only blocks on
+# the table with nothing on them are described, so "the leftmost block" never means half a tower.
+# "top"/"bottom" are the board's (+z/-z), as the crowd uses them.
+def _axis(axis: int, largest: bool, rank: int = 0):
+    return lambda w, c: _ranked(w[:, axis], c, largest, rank)
+
+
+def _centre(w: np.ndarray, c: np.ndarray) -> int | None:
+    return _ranked(np.linalg.norm(w[:, [0, 2]], axis=1), c, largest=False, rank=0)
+
+
+DESCRIPTORS = {
+    "leftmost": (("the leftmost block", "the block furthest to the left", "the block on the far left"), _axis(0, False)),
+    "rightmost": (("the rightmost block", "the block furthest to the right", "the block on the far right"), _axis(0, True)),
+    "topmost": (("the block closest to the top", "the topmost block", "the block nearest the top edge"), _axis(2, True)),
+    "bottommost": (("the block closest to the bottom", "the bottommost block", "the block nearest the bottom edge"), _axis(2, False)),
+    "centre": (("the block nearest the centre", "the block closest to the middle", "the most central block"), _centre),
+    "second-left": (("the second block from the left", "the second leftmost block"), _axis(0, False, 1)),
+    "second-right": (("the second block from the right", "the second rightmost block"), _axis(0, True, 1)),
+    "second-top": (("the second block from the top",), _axis(2, True, 1)),
+    "second-bottom": (("the second block from the bottom",), _axis(2, False, 1)),
+}
+RELATIONS = {  # phrasings, offset from the reference in block lengths
+    "left": (("to the left of", "left of", "directly to the left of"), np.array([-1.0, 0.0, 0.0])),
+    "right": (("to the right of", "right of", "directly to the right of"), np.array([1.0, 0.0, 0.0])),
+    "on": (("on top of", "onto", "on"), np.array([0.0, 1.0, 0.0])),
+}
+TEMPLATES = ("move {s} {r} {t}", "put {s} {r} {t}", "place {s} {r} {t}", "take {s} and put it {r} {t}")
+
+
+def _reference(phrase: str) -> str:
+    return phrase.replace(" block", " one", 1) if phrase.startswith("the second") else phrase
+
+
+def probes_of_world(
+    split: str, scene: str, start: int, world: np.ndarray, rng: np.random.Generator,
+    canonical: bool = True,
+) -> Iterator[Probe]:
+    """Every unambiguous (source descriptor, relation, reference descriptor) probe of one world,
+    with the source and the reference distinct and the target cell free. `canonical` uses each
+    descriptor's first phrasing and the first template; otherwise phrasings are drawn."""
+    candidates = _clear(world) & (world[:, 1] < BLOCK_LENGTH)  # (N,) clear, on the table
+
+    def pick(options: tuple[str, ...]) -> str:
+        return options[0] if canonical else str(rng.choice(options))
+
+    for src_name, (src_phrases, src_fn) in DESCRIPTORS.items():
+        source = src_fn(world, candidates)
+        if source is None:
+            continue
+        others = np.delete(world, source, axis=0)
+        for ref_name, (ref_phrases, ref_fn) in DESCRIPTORS.items():
+            reference = ref_fn(world, candidates)  # described in the world as it stands
+            if reference is None or reference == source:
+                continue
+            for rel, (rel_phrases, offset) in RELATIONS.items():
+                target = world[reference] + offset * BLOCK_LENGTH
+                if np.linalg.norm(others - target, axis=1).min() < 0.6 * BLOCK_LENGTH:
+                    continue  # the cell is taken
+                template = TEMPLATES[0] if canonical else str(rng.choice(TEMPLATES))
+                text = template.format(s=pick(src_phrases), r=pick(rel_phrases), t=_reference(pick(ref_phrases)))
+                yield Probe(
+                    split=split,
+                    scene=scene,
+                    start=start,
+                    kind=f"{src_name}|{rel}|{ref_name}",
+                    instruction=text,
+                    world=np.round(world, 4).tolist(),
+                    source=int(source),
+                    target=np.round(target, 4).tolist(),
+                )
+
+
+def build_probes(split_worlds: dict[str, list[tuple[str, int, np.ndarray]]], per_world: int = 3,
+                 seed: int = 0, canonical: bool = True) -> list[Probe]:
+    """`per_world` probes drawn from each world's candidates, deterministically."""
+    if "test" in split_worlds:
+        raise ValueError("probes are never built from test worlds")
+    rng = np.random.default_rng(seed)
+    probes = []
+    for split, worlds in split_worlds.items():
+        for scene, start, world in worlds:
+            candidates = list(probes_of_world(split, scene, start, world, rng, canonical))
+            if candidates:
+                pick = rng.choice(len(candidates), min(per_world, len(candidates)), replace=False)
+                probes += [candidates[i] for i in sorted(pick)]
+    return probes
+
+
+def write_probes(probes: list[Probe], path: Path) -> None:
+    path.write_text("".join(json.dumps(asdict(p)) + "\n" for p in probes))
+
+
+def read_probes(path: Path) -> list[Probe]:
+    return [Probe(**json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
+
+
+def score_probes(probes: list[Probe], predict_many) -> dict[str, float]:
+    """Source accuracy and target mean distance (block lengths) of a predictor on the probes,
+    overall and per relation. `predict_many(worlds, instructions)` returns results with `.source`
+    and `.target` (the Python API's BlockMover.predict_many)."""
+    results = predict_many([p.world for p in probes], [p.instruction for p in probes])
+    source = np.array([r.source == p.source for r, p in zip(results, probes, strict=True)])
+    dist = np.array(
+        [np.linalg.norm(np.subtract(r.target, p.target)) / BLOCK_LENGTH
+         for r, p in zip(results, probes, strict=True)]
+    )
+    scores = {"n": len(probes), "source_acc": float(source.mean()), "target_mean": float(dist.mean())}
+    for rel in RELATIONS:
+        rows = np.array([p.kind.split("|")[1] == rel for p in probes])
+        if rows.any():
+            scores[f"target_mean_{rel}"] = float(dist[rows].mean())
+    return scores
+
+
+def synthetic_examples(examples: list[Example], per_world: int, seed: int = 0) -> list[Example]:
+    """Templated training examples (beyond the paper): `per_world` probes with drawn phrasings in
+    each distinct start state of `examples` (train worlds only), as data.Example."""
+    worlds, seen = [], set()
+    for ex in examples:
+        if (ex.scene, ex.start) not in seen:
+            seen.add((ex.scene, ex.start))
+            worlds.append((ex.scene, ex.start, ex.world))
+    probes = build_probes({"train": worlds}, per_world, seed, canonical=False)
+    return [
+        Example(f"synthetic:{p.scene}", p.start, 100 + i, p.instruction, np.asarray(p.world),
+                p.source, np.asarray(p.target))
+        for i, p in enumerate(probes)
+    ]
