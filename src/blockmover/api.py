@@ -123,8 +123,11 @@ def _floats(values: np.ndarray) -> list[float]:
     return [round(float(v), 6) for v in values]
 
 
-def load(run_dirs: str | Path | list[str | Path], device: str | torch.device = "cpu") -> BlockMover:
-    """A trained run folder (or several, for their ensemble), ready to predict."""
+def load(
+    run_dirs: str | Path | list[str | Path] | None = None, device: str | torch.device = "cpu"
+) -> BlockMover:
+    """A trained run folder (or several, for their ensemble), ready to predict; with none, the
+    `best` weights shipped inside the package."""
     if isinstance(run_dirs, (str, Path)):
         run_dirs = [run_dirs]
-    return BlockMover(load_runs(list(run_dirs), device))
+    return BlockMover(load_runs(list(run_dirs or []), device))

@@ -46,7 +46,13 @@ Device = Annotated[
     str | None, typer.Option("--device", help="cpu or cuda (default: cuda if available)")
 ]
 Split = Annotated[str, typer.Option("--split", help="train, dev or test")]
-RunDirs = Annotated[list[Path], typer.Argument(help="Run folder(s); several mean their ensemble.")]
+RunDirs = Annotated[
+    list[Path] | None,
+    typer.Argument(
+        help="Run folder(s); several mean their ensemble. None: the `best` weights shipped "
+        "with blockmover."
+    ),
+]
 
 
 def _user_errors(command):
@@ -159,7 +165,7 @@ def train(
 @app.command("predict")
 @_user_errors
 def predict_command(
-    run_dirs: RunDirs,
+    run_dirs: RunDirs = None,
     split: Annotated[str | None, typer.Option("--split", help="train, dev or test.")] = None,
     output: Annotated[
         Path | None, typer.Option("--output", help="JSONL file to write (with --split).")
@@ -188,7 +194,7 @@ def predict_command(
     if split is not None:
         if output is None:
             raise InputError("--split needs --output FILE.jsonl")
-        members = load_runs(run_dirs, _device(device))
+        members = load_runs(run_dirs or [], _device(device))
         result = evaluate_members(members, split, data_dir)
         write_jsonl(output, prediction_rows(result))
         err.print(f"wrote {len(result.examples)} predictions to {output}")
@@ -201,7 +207,7 @@ def predict_command(
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks = read_world(world, scene, state)
     texts = _read_instructions(instruction)
-    mover = BlockMover(load_runs(run_dirs, _device(device)))
+    mover = BlockMover(load_runs(run_dirs or [], _device(device)))
     for answer in mover.predict_many([blocks] * len(texts), texts):
         typer.echo(json.dumps(answer.to_dict()))
 
@@ -230,7 +236,7 @@ def _read_instructions(instruction: str) -> list[str]:
 @app.command()
 @_user_errors
 def evaluate(
-    run_dirs: RunDirs,
+    run_dirs: RunDirs = None,
     split: Split = "dev",
     errors: Annotated[
         Path | None,
@@ -252,7 +258,8 @@ def evaluate(
 
     if bootstrap is not None and bootstrap < 1:
         raise InputError("--bootstrap takes a number of resamples, at least 1")
-    members = load_runs(run_dirs, _device(device))
+    members = load_runs(run_dirs or [], _device(device))
+    run_dirs = [m.run_dir for m in members]
     result = evaluate_members(members, split, data_dir)
     if errors:
         write_jsonl(errors, prediction_rows(result))
@@ -292,6 +299,43 @@ def evaluate(
             }
         )
     )
+
+
+@app.command()
+@_user_errors
+def probe(
+    run_dirs: RunDirs = None,
+    file: Annotated[
+        Path | None,
+        typer.Option("--file", help="A probe JSONL file (default: the probe set shipped)."),
+    ] = None,
+    device: Device = None,
+) -> None:
+    """Score run(s) on the probe set: templated instructions with answers from the geometry.
+
+    The shipped probes are built from train and dev worlds only (`python -m blockmover.probes`
+    rebuilds them); prints a table per split, then one JSON line.
+    """
+    from blockmover.api import BlockMover
+    from blockmover.evaluate import load_runs
+    from blockmover.probes import SHIPPED, read_probes, score_probes
+
+    path = file or SHIPPED
+    try:
+        probes = read_probes(path)
+    except (OSError, ValueError, TypeError) as e:
+        raise InputError(f"{path}: not a probe file ({e})") from None
+    mover = BlockMover(load_runs(run_dirs or [], _device(device)))
+    scores = {}
+    for split in sorted({p.split for p in probes}):
+        scores[split] = score_probes([p for p in probes if p.split == split], mover.predict_many)
+    table = Table("split", "probes", "source acc", "target mean", title=f"probe set {path.name}")
+    for split, sc in scores.items():
+        table.add_row(
+            split, str(sc["n"]), f"{100 * sc['source_acc']:.1f}%", f"{sc['target_mean']:.2f}"
+        )
+    out.print(table)
+    typer.echo(json.dumps({"file": str(path), **scores}))
 
 
 @app.command("reproduce")
@@ -353,7 +397,9 @@ def reproduce_command(
 @app.command()
 @_user_errors
 def render(
-    run_dirs: RunDirs,
+    run_dirs: Annotated[
+        list[Path], typer.Argument(help="Run folder(s); several mean their ensemble.")
+    ],
     output: Annotated[
         Path,
         typer.Option(
@@ -396,7 +442,7 @@ def render(
         return
     from blockmover.evaluate import evaluate_members, load_runs
 
-    members = load_runs(run_dirs, _device(device))
+    members = load_runs(run_dirs or [], _device(device))
     if world is not None:
         from blockmover.api import BlockMover
         from blockmover.worlds import read_world
@@ -427,7 +473,7 @@ def render(
 @app.command()
 @_user_errors
 def serve(
-    run_dirs: RunDirs,
+    run_dirs: RunDirs = None,
     host: Annotated[
         str, typer.Option("--host", help="Address to bind (loopback by default).")
     ] = "127.0.0.1",
@@ -458,16 +504,22 @@ def serve(
         hosts = allowed_hosts(host, allow_host or [])
     except ValueError as e:
         raise InputError(f"--host/--allow-host: {e}") from None
-    mover = BlockMover(load_runs(run_dirs, _device(device)))
+    mover = BlockMover(load_runs(run_dirs or [], _device(device)))
+    try:
+        scenes, note = scene_examples_for_page(data_dir), ""
+    except DataError as e:  # the page still works on its built-in world
+        scenes, note = {}, str(e)
+        err.print(f"no dev/test scenes for the page: {e}", highlight=False, markup=False)
     err.print(f"blockmover demo on http://{host}:{port}/  (Ctrl-C stops it)")
     err.print(f"answering to the host names {', '.join(hosts)}", highlight=False, markup=False)
     run(
         DictPredictor(mover),
-        scene_examples_for_page(data_dir),
+        scenes,
         host=host,
         port=port,
         allow_hosts=hosts,
         body_timeout=body_timeout,
+        scenes_note=note,
     )
 
 

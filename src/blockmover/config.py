@@ -159,7 +159,9 @@ class ModelConfig:
     relation_layers: int = 0  # layers of relation-aware attention over the blocks (relational.py)
     relation_heads: int = 4
     relational_features: bool = False  # ranks, level, column height, top flag, centre distance
-    exclude_source: bool = False  # P(R = b_i) weighed by 1 - P(S = b_i): the reference is another block
+    exclude_source: bool = (
+        False  # P(R = b_i) weighed by 1 - P(S = b_i): the reference is another block
+    )
     block_offset: bool = False  # the offset MLP also reads each candidate reference block
 
 

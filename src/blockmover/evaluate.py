@@ -14,16 +14,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from blockmover.data import Example, load_split, make_batch
+from blockmover.data import Batch, Example, load_split, make_batch
+from blockmover.features import gold_references
 from blockmover.metrics import example_errors, summarize
-from blockmover.predict import Prediction, RunError, TrainedModel, load_run, predict
+from blockmover.predict import (
+    Prediction,
+    RunError,
+    TrainedModel,
+    load_run,
+    predict,
+    shipped_run,
+)
 
 
 def load_runs(
     run_dirs: Sequence[str | Path], device: str | torch.device = "cpu"
 ) -> list[TrainedModel]:
-    """Several run folders as ensemble members; they must share one vocabulary."""
-    members = [load_run(d, device) for d in run_dirs]
+    """Several run folders as ensemble members; they must share one vocabulary. None given means
+    the shipped `best` weights (`predict.shipped_run`)."""
+    members = [load_run(d, device) for d in (run_dirs or [shipped_run()])]
     for m in members[1:]:
         if m.vocab.words != members[0].vocab.words:
             raise RunError(
@@ -37,7 +46,7 @@ class SplitResult:
     examples: list[Example]
     prediction: Prediction
     errors: dict[str, np.ndarray]
-    metrics: dict[str, float]
+    metrics: dict[str, float | None]  # the five of the paper, then reference_acc and reference_n
 
 
 def evaluate_members(
@@ -57,7 +66,23 @@ def evaluate_members(
         np.stack([ex.target for ex in examples]),
         prediction.target.astype(np.float64),
     )
-    return SplitResult(examples, prediction, errors, summarize(errors))
+    metrics = {**summarize(errors), **reference_accuracy(batch, prediction)}
+    return SplitResult(examples, prediction, errors, metrics)
+
+
+def reference_accuracy(batch: Batch, prediction: Prediction) -> dict[str, float | None]:
+    """`reference_acc`: how often the most probable reference is a gold reference (a block the
+    target touches, `features.gold_references`), over the `reference_n` instructions that have
+    one. A diagnostic beyond the paper: the reference is where the target goes wrong."""
+    gold = gold_references(batch.world, batch.target, batch.source, batch.block_mask)  # (B, N)
+    has = gold.any(-1)  # (B,)
+    chosen = torch.as_tensor(prediction.reference, dtype=torch.long)  # (B,)
+    right = gold[torch.arange(len(chosen)), chosen] & has  # (B,)
+    count = int(has.sum())
+    return {
+        "reference_acc": float(right.sum()) / count if count else None,
+        "reference_n": count,
+    }
 
 
 def prediction_rows(result: SplitResult) -> list[dict]:

@@ -76,14 +76,27 @@ def relational_features(world: torch.Tensor, block_mask: torch.Tensor) -> torch.
     level = (blocks[..., 1] - 0.5).round()  # (B, N): 0 on the table
     centre = torch.linalg.vector_norm(blocks[..., [0, 2]], dim=-1) / 4  # (B, N)
     feats = torch.stack(
-        [rank[..., 0], rank[..., 2], level, column_height, (~higher).to(world.dtype), centre,
-         rank[..., 1]],
+        [
+            rank[..., 0],
+            rank[..., 2],
+            level,
+            column_height,
+            (~higher).to(world.dtype),
+            centre,
+            rank[..., 1],
+        ],
         dim=-1,
     )  # (B, N, 7)
     return feats * block_mask[..., None]
 
 
-GOLD_OFFSETS = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, -1.0))
+GOLD_OFFSETS = (
+    (0.0, 1.0, 0.0),
+    (1.0, 0.0, 0.0),
+    (-1.0, 0.0, 0.0),
+    (0.0, 0.0, 1.0),
+    (0.0, 0.0, -1.0),
+)
 """Block lengths: where a target stands against the block it was placed by (on it, or beside it)."""
 GOLD_TOLERANCE = 0.25  # block lengths
 

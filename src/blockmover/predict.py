@@ -13,6 +13,7 @@ their elementwise median (`combine="median"`); `blockmover reproduce` picks betw
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,18 @@ class TrainedModel:
     vocab: Vocab
     model: ModelFamily
     epoch: int
+
+
+def shipped_run() -> Path:
+    """The run folder of the `best` weights that ship inside the package (seed 0; README "Beyond
+    the paper"): what `blockmover.load()`, `predict`, `evaluate` and `serve` use without one."""
+    folder = Path(str(resources.files("blockmover") / "weights" / "best"))
+    if not (folder / BEST).is_file():
+        raise RunError(
+            f"this install has no shipped weights ({folder / BEST} is missing): give a run folder "
+            "trained with `blockmover train --config best --out RUN`"
+        )
+    return folder
 
 
 def load_run(

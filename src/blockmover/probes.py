@@ -13,7 +13,7 @@ runner-up by at least `MARGIN` block lengths.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -81,22 +81,59 @@ def _centre(w: np.ndarray, c: np.ndarray) -> int | None:
 
 
 DESCRIPTORS = {
-    "leftmost": (("the leftmost block", "the block furthest to the left", "the block on the far left"), _axis(0, False)),
-    "rightmost": (("the rightmost block", "the block furthest to the right", "the block on the far right"), _axis(0, True)),
-    "topmost": (("the block closest to the top", "the topmost block", "the block nearest the top edge"), _axis(2, True)),
-    "bottommost": (("the block closest to the bottom", "the bottommost block", "the block nearest the bottom edge"), _axis(2, False)),
-    "centre": (("the block nearest the centre", "the block closest to the middle", "the most central block"), _centre),
-    "second-left": (("the second block from the left", "the second leftmost block"), _axis(0, False, 1)),
-    "second-right": (("the second block from the right", "the second rightmost block"), _axis(0, True, 1)),
+    "leftmost": (
+        ("the leftmost block", "the block furthest to the left", "the block on the far left"),
+        _axis(0, False),
+    ),
+    "rightmost": (
+        ("the rightmost block", "the block furthest to the right", "the block on the far right"),
+        _axis(0, True),
+    ),
+    "topmost": (
+        ("the block closest to the top", "the topmost block", "the block nearest the top edge"),
+        _axis(2, True),
+    ),
+    "bottommost": (
+        (
+            "the block closest to the bottom",
+            "the bottommost block",
+            "the block nearest the bottom edge",
+        ),
+        _axis(2, False),
+    ),
+    "centre": (
+        (
+            "the block nearest the centre",
+            "the block closest to the middle",
+            "the most central block",
+        ),
+        _centre,
+    ),
+    "second-left": (
+        ("the second block from the left", "the second leftmost block"),
+        _axis(0, False, 1),
+    ),
+    "second-right": (
+        ("the second block from the right", "the second rightmost block"),
+        _axis(0, True, 1),
+    ),
     "second-top": (("the second block from the top",), _axis(2, True, 1)),
     "second-bottom": (("the second block from the bottom",), _axis(2, False, 1)),
 }
 RELATIONS = {  # phrasings, offset from the reference in block lengths
     "left": (("to the left of", "left of", "directly to the left of"), np.array([-1.0, 0.0, 0.0])),
-    "right": (("to the right of", "right of", "directly to the right of"), np.array([1.0, 0.0, 0.0])),
+    "right": (
+        ("to the right of", "right of", "directly to the right of"),
+        np.array([1.0, 0.0, 0.0]),
+    ),
     "on": (("on top of", "onto", "on"), np.array([0.0, 1.0, 0.0])),
 }
-TEMPLATES = ("move {s} {r} {t}", "put {s} {r} {t}", "place {s} {r} {t}", "take {s} and put it {r} {t}")
+TEMPLATES = (
+    "move {s} {r} {t}",
+    "put {s} {r} {t}",
+    "place {s} {r} {t}",
+    "take {s} and put it {r} {t}",
+)
 
 
 def _reference(phrase: str) -> str:
@@ -104,7 +141,11 @@ def _reference(phrase: str) -> str:
 
 
 def probes_of_world(
-    split: str, scene: str, start: int, world: np.ndarray, rng: np.random.Generator,
+    split: str,
+    scene: str,
+    start: int,
+    world: np.ndarray,
+    rng: np.random.Generator,
     canonical: bool = True,
 ) -> Iterator[Probe]:
     """Every unambiguous (source descriptor, relation, reference descriptor) probe of one world,
@@ -129,7 +170,9 @@ def probes_of_world(
                 if np.linalg.norm(others - target, axis=1).min() < 0.6 * BLOCK_LENGTH:
                     continue  # the cell is taken
                 template = TEMPLATES[0] if canonical else str(rng.choice(TEMPLATES))
-                text = template.format(s=pick(src_phrases), r=pick(rel_phrases), t=_reference(pick(ref_phrases)))
+                text = template.format(
+                    s=pick(src_phrases), r=pick(rel_phrases), t=_reference(pick(ref_phrases))
+                )
                 yield Probe(
                     split=split,
                     scene=scene,
@@ -142,8 +185,12 @@ def probes_of_world(
                 )
 
 
-def build_probes(split_worlds: dict[str, list[tuple[str, int, np.ndarray]]], per_world: int = 3,
-                 seed: int = 0, canonical: bool = True) -> list[Probe]:
+def build_probes(
+    split_worlds: dict[str, list[tuple[str, int, np.ndarray]]],
+    per_world: int = 3,
+    seed: int = 0,
+    canonical: bool = True,
+) -> list[Probe]:
     """`per_world` probes drawn from each world's candidates, deterministically."""
     if "test" in split_worlds:
         raise ValueError("probes are never built from test worlds")
@@ -158,6 +205,28 @@ def build_probes(split_worlds: dict[str, list[tuple[str, int, np.ndarray]]], per
     return probes
 
 
+SHIPPED = Path(__file__).with_name("probes.jsonl")
+"""The probe set that ships with blockmover (3 probes per start state of train and dev)."""
+
+
+def build_probe_file(path: Path = SHIPPED, data_dir: str | Path | None = None) -> list[Probe]:
+    """Rebuild the shipped probe set from the train and dev scene files (never test)."""
+    from blockmover.data import SPLIT_FILES, read_scenes
+    from blockmover.download import data_file
+
+    worlds = {}
+    for split in ("train", "dev"):
+        scenes = read_scenes(data_file(SPLIT_FILES[split], data_dir))
+        worlds[split] = [
+            (scene["filename"], move["start"], np.asarray(scene["states"][move["start"]]))
+            for scene in scenes
+            for move in scene["notes"]
+        ]
+    probes = build_probes(worlds, per_world=3)
+    write_probes(probes, path)
+    return probes
+
+
 def write_probes(probes: list[Probe], path: Path) -> None:
     path.write_text("".join(json.dumps(asdict(p)) + "\n" for p in probes))
 
@@ -166,17 +235,23 @@ def read_probes(path: Path) -> list[Probe]:
     return [Probe(**json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
 
 
-def score_probes(probes: list[Probe], predict_many) -> dict[str, float]:
+def score_probes(probes: list[Probe], predict_many: Callable) -> dict[str, float]:
     """Source accuracy and target mean distance (block lengths) of a predictor on the probes,
     overall and per relation. `predict_many(worlds, instructions)` returns results with `.source`
     and `.target` (the Python API's BlockMover.predict_many)."""
     results = predict_many([p.world for p in probes], [p.instruction for p in probes])
     source = np.array([r.source == p.source for r, p in zip(results, probes, strict=True)])
     dist = np.array(
-        [np.linalg.norm(np.subtract(r.target, p.target)) / BLOCK_LENGTH
-         for r, p in zip(results, probes, strict=True)]
+        [
+            np.linalg.norm(np.subtract(r.target, p.target)) / BLOCK_LENGTH
+            for r, p in zip(results, probes, strict=True)
+        ]
     )
-    scores = {"n": len(probes), "source_acc": float(source.mean()), "target_mean": float(dist.mean())}
+    scores = {
+        "n": len(probes),
+        "source_acc": float(source.mean()),
+        "target_mean": float(dist.mean()),
+    }
     for rel in RELATIONS:
         rows = np.array([p.kind.split("|")[1] == rel for p in probes])
         if rows.any():
@@ -194,7 +269,18 @@ def synthetic_examples(examples: list[Example], per_world: int, seed: int = 0) -
             worlds.append((ex.scene, ex.start, ex.world))
     probes = build_probes({"train": worlds}, per_world, seed, canonical=False)
     return [
-        Example(f"synthetic:{p.scene}", p.start, 100 + i, p.instruction, np.asarray(p.world),
-                p.source, np.asarray(p.target))
+        Example(
+            f"synthetic:{p.scene}",
+            p.start,
+            100 + i,
+            p.instruction,
+            np.asarray(p.world),
+            p.source,
+            np.asarray(p.target),
+        )
         for i, p in enumerate(probes)
     ]
+
+
+if __name__ == "__main__":  # python -m blockmover.probes: rebuild the shipped file
+    print(f"wrote {len(build_probe_file())} probes to {SHIPPED}")

@@ -19,7 +19,6 @@ other levers beyond the paper.)
 
 from __future__ import annotations
 
-
 import torch
 from torch import nn
 
@@ -38,8 +37,14 @@ def pairwise_relations(world: torch.Tensor) -> torch.Tensor:
     below = column * (delta[..., 1] + 1.0).abs().lt(0.5).to(world.dtype)
     adjacent = (plane - 1.0).abs().lt(0.5).to(world.dtype)
     return torch.cat(
-        [delta, plane[..., None], column[..., None], above[..., None], below[..., None],
-         adjacent[..., None]],
+        [
+            delta,
+            plane[..., None],
+            column[..., None],
+            above[..., None],
+            below[..., None],
+            adjacent[..., None],
+        ],
         dim=-1,
     )[..., :RELATION_DIM]  # (B, N, N, 8)
 

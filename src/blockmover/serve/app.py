@@ -309,13 +309,15 @@ def create_app(
     *,
     hosts: Sequence[str] = LOOPBACK_HOSTS,
     body_timeout: float = BODY_TIMEOUT,
+    scenes_note: str = "",
 ) -> FastAPI:
     """Build the demo app around ``predictor``.
 
     ``scenes`` maps a split name ("dev", "test") to examples ``{"id", "world", "instruction",
     "true_source", "true_target"}`` that the page can load; ``None`` means the page starts from
     its built-in world only. ``hosts``: the ``Host`` names answered (`allowed_hosts` builds them
-    from a bind address); ``body_timeout``: seconds a request body may take to arrive.
+    from a bind address); ``body_timeout``: seconds a request body may take to arrive;
+    ``scenes_note``: why there are no scenes (shown by the page), when there are none.
     """
     if not body_timeout > 0:
         raise ValueError(f"the body timeout is a number of seconds above 0, not {body_timeout}")
@@ -372,6 +374,7 @@ def create_app(
             "block_length": BLOCK_LENGTH,
             "table_y": TABLE_Y,
             "board_half_extent": BOARD_HALF_EXTENT,
+            "scenes_note": scenes_note,
         }
 
     @app.get("/api/scenes", responses=_answers(400, 404, 422))
@@ -471,12 +474,17 @@ def run(
     *,
     allow_hosts: Iterable[str] = (),
     body_timeout: float = BODY_TIMEOUT,
+    scenes_note: str = "",
 ) -> None:
     """Serve the demo with uvicorn until interrupted; `allowed_hosts(host, allow_hosts)` are the
     ``Host`` names it answers to."""
     import uvicorn
 
     app = create_app(
-        predictor, scenes, hosts=allowed_hosts(host, allow_hosts), body_timeout=body_timeout
+        predictor,
+        scenes,
+        hosts=allowed_hosts(host, allow_hosts),
+        body_timeout=body_timeout,
+        scenes_note=scenes_note,
     )
     uvicorn.run(app, host=host, port=port, log_level="info")

@@ -475,12 +475,14 @@
 
   async function start() {
     let splits = [];
+    let note = "";
     try {
       const health = await api("/api/health");
       ({ block_length: SIDE, table_y: TABLE_Y, board_half_extent: BOARD } = health);
       HALF = SIDE / 2;
       state.maxBlocks = health.max_blocks;
       splits = health.splits || [];
+      note = health.scenes_note || "";
       drawGrid();
       setWorld(defaultWorld(), null);
       instructionBox.value = DEFAULT_INSTRUCTION;
@@ -493,6 +495,7 @@
     $("#random").disabled = splits.length === 0;
     if (!splits.length) {
       splitSel.appendChild(el("option", { value: "" }, "no scenes"));
+      if (note) status.textContent = `built-in world (no dev/test scenes: ${note})`;
     } else {
       await guarded(async () => {
         const n = await loadSplit(splits[0]);

@@ -1,0 +1,14 @@
+# Beyond the paper: the full model plus the levers that helped on dev (README "Beyond the paper",
+# where every candidate's dev numbers are). Each key is one lever; all are off in the paper's
+# configs.
+name: best
+model:
+  relation_layers: 2  # blocks read the words and each other, with pairwise relations
+  relational_features: true  # ranks along x and z, level, column height, top flag, centre
+  exclude_source: true  # the reference is another block than the source
+  block_offset: true  # each candidate reference has its own offset
+loss:
+  reference_weight: 1.0  # -log P(R in the blocks the target touches)
+train:
+  mirror: 0.5  # left/right mirror augmentation
+  synthetic: 4  # templated instructions per train world

@@ -1,0 +1,215 @@
+"""The levers beyond the paper: mirror augmentation, gold references and their loss, relational
+features, the probe set, the reference diagnostic and the shipped weights."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from blockmover.constants import BLOCK_LENGTH, TABLE_Y
+from blockmover.data import UNK, Batch, mirror_table
+from blockmover.features import gold_references, relational_features
+from blockmover.losses import reference_loss
+from blockmover.model.output import ModelOutput
+from blockmover.probes import build_probes, probes_of_world
+from blockmover.train import mirror_batch
+
+L = BLOCK_LENGTH
+
+
+def test_mirror_table_swaps_left_right_and_compass_words_only() -> None:
+    words = [
+        "<pad>",
+        "<unk>",
+        "left",
+        "right",
+        "leftmost",
+        "rightmost",
+        "lowest",
+        "northwest",
+        "northeast",
+        "west",
+        "east",
+        "leftward",
+        "block",
+    ]
+    table = mirror_table(words)
+    mirrored = dict(zip(words, (words[i] for i in table), strict=True))
+    assert mirrored["left"] == "right" and mirrored["rightmost"] == "leftmost"
+    assert mirrored["northwest"] == "northeast" and mirrored["west"] == "east"
+    assert mirrored["lowest"] == "lowest"  # "west" inside a word is not a compass word
+    assert mirrored["block"] == "block"
+    assert table[words.index("leftward")] == UNK  # "rightward" is not in the vocabulary
+
+
+def _batch(world: list[list[float]], target: list[float], source: int, words: list[int]) -> Batch:
+    return Batch(
+        words=torch.tensor([words]),
+        lengths=torch.tensor([len(words)]),
+        world=torch.tensor([world]),
+        block_mask=torch.ones(1, len(world), dtype=torch.bool),
+        source=torch.tensor([source]),
+        target=torch.tensor([target]),
+    )
+
+
+def test_mirror_batch_negates_x_and_swaps_words_where_flipped() -> None:
+    words = ["<pad>", "<unk>", "left", "right", "of"]
+    ids = torch.tensor(mirror_table(words))
+    batch = _batch([[0.3, TABLE_Y, 0.2], [-0.1, TABLE_Y, 0.0]], [0.1, TABLE_Y, 0.5], 0, [2, 4])
+    flipped = mirror_batch(batch, ids, 1.0, torch.Generator().manual_seed(0))
+    assert flipped.words.tolist() == [[3, 4]]
+    assert torch.allclose(flipped.world[..., 0], -batch.world[..., 0])
+    assert torch.equal(flipped.world[..., 1:], batch.world[..., 1:])
+    assert torch.allclose(flipped.target, torch.tensor([[-0.1, TABLE_Y, 0.5]]))
+    kept = mirror_batch(batch, ids, 0.0, torch.Generator().manual_seed(0))
+    assert torch.equal(kept.world, batch.world) and torch.equal(kept.words, batch.words)
+
+
+def test_gold_references_are_the_blocks_the_target_touches_never_the_source() -> None:
+    world = [[0.0, TABLE_Y, 0.0], [3 * L, TABLE_Y, 0.0], [-3 * L, TABLE_Y, 3 * L]]
+    on_top_of_1 = [3 * L, TABLE_Y + L, 0.0]
+    gold = gold_references(*_tensors(world, on_top_of_1, source=0))
+    assert gold.tolist() == [[False, True, False]]
+    beside_2 = [-3 * L + L, TABLE_Y, 3 * L]  # right of block 2
+    assert gold_references(*_tensors(world, beside_2, source=0)).tolist() == [[False, False, True]]
+    nowhere = [2 * L, TABLE_Y, 2 * L]
+    assert not gold_references(*_tensors(world, nowhere, source=0)).any()
+    # the source's old place is never a reference, even when the target is next to it
+    assert not gold_references(*_tensors(world, [L, TABLE_Y, 0.0], source=0))[0, 0]
+
+
+def _tensors(world, target, source):
+    return (
+        torch.tensor([world]),
+        torch.tensor([target]),
+        torch.tensor([source]),
+        torch.ones(1, len(world), dtype=torch.bool),
+    )
+
+
+def _output(reference_logits: torch.Tensor) -> ModelOutput:
+    n = reference_logits.shape[1]
+    return ModelOutput(
+        source_logits=torch.zeros_like(reference_logits),
+        reference_logits=reference_logits,
+        offset_mean=torch.zeros(len(reference_logits), 3),
+        block_positions=torch.zeros(len(reference_logits), n, 3),
+        offset_sentence=None,
+    )
+
+
+def test_reference_loss_rewards_mass_on_the_gold_blocks_and_ignores_rows_without() -> None:
+    gold = torch.tensor([[False, True, False], [False, False, False]])
+    right = reference_loss(_output(torch.tensor([[0.0, 5.0, 0.0], [9.0, 0.0, 0.0]])), gold)
+    wrong = reference_loss(_output(torch.tensor([[5.0, 0.0, 0.0], [0.0, 0.0, 9.0]])), gold)
+    assert 0 < right < wrong
+    expected = -torch.log_softmax(torch.tensor([5.0, 0.0, 0.0]), 0)[1]
+    assert torch.isclose(wrong, expected)  # the row without a gold reference adds nothing
+    none = reference_loss(_output(torch.randn(2, 3, requires_grad=True)), torch.zeros(2, 3).bool())
+    assert none.item() == 0.0
+    none.backward()  # still part of the graph
+
+
+def test_relational_features_rank_blocks_and_count_columns() -> None:
+    world = torch.tensor(
+        [
+            [
+                [-2 * L, TABLE_Y, 0.0],
+                [0.0, TABLE_Y, 0.0],
+                [0.0, TABLE_Y + L, 0.0],
+                [2 * L, TABLE_Y, L],
+            ]
+        ]
+    )
+    feats = relational_features(world, torch.ones(1, 4, dtype=torch.bool))[0]  # (4, 7)
+    rank_x, rank_z, level, column, top = (
+        feats[:, 0],
+        feats[:, 1],
+        feats[:, 2],
+        feats[:, 3],
+        feats[:, 4],
+    )
+    assert rank_x.tolist() == pytest.approx([0.0, 1 / 3, 1 / 3, 1.0])
+    assert rank_z[3] == 1.0
+    assert level.tolist() == [0.0, 0.0, 1.0, 0.0]
+    assert column.tolist() == [1.0, 2.0, 2.0, 1.0]
+    assert top.tolist() == [1.0, 0.0, 1.0, 1.0]
+
+
+def test_relational_features_ignore_padding() -> None:
+    world = torch.tensor([[[-2 * L, TABLE_Y, 0.0], [2 * L, TABLE_Y, 0.0], [0.0, 0.0, 0.0]]])
+    mask = torch.tensor([[True, True, False]])
+    feats = relational_features(world, mask)[0]
+    assert feats[:, 0].tolist() == [0.0, 1.0, 0.0]  # the padded block counts nowhere
+    assert torch.equal(feats[2], torch.zeros(7))
+
+
+def test_probes_answers_follow_from_the_geometry() -> None:
+    world = np.array(
+        [
+            [-4 * L, TABLE_Y, 0.0],
+            [0.0, TABLE_Y, 0.2 * L],
+            [4 * L, TABLE_Y, -4 * L],
+            [2 * L, TABLE_Y, 4 * L],
+        ]
+    )
+    probes = list(probes_of_world("train", "toy", 0, world, np.random.default_rng(0)))
+    by_text = {p.instruction: p for p in probes}
+    p = by_text["move the leftmost block on top of the block nearest the centre"]
+    assert p.source == 0 and np.allclose(p.target, world[1] + [0, L, 0], atol=1e-4)
+    p = by_text["move the rightmost block to the left of the block closest to the top"]
+    assert p.source == 2 and np.allclose(p.target, world[3] - [L, 0, 0], atol=1e-4)
+    for p in probes:  # never the source as reference; the target cell is free
+        others = np.delete(world, p.source, axis=0)
+        assert np.linalg.norm(others - np.asarray(p.target), axis=1).min() > 0.5 * L
+
+
+def test_probes_skip_ambiguous_descriptions_and_refuse_test_worlds() -> None:
+    tied = np.array(
+        [[-4 * L, TABLE_Y, 0.0], [-4 * L + 0.1 * L, TABLE_Y, 3 * L], [4 * L, TABLE_Y, 0.0]]
+    )
+    probes = list(probes_of_world("train", "toy", 0, tied, np.random.default_rng(0)))
+    assert not any(p.kind.startswith("leftmost|") for p in probes)  # two blocks tie for it
+    with pytest.raises(ValueError, match="test"):
+        build_probes({"test": [("s", 0, tied)]})
+
+
+def test_shipped_probe_file_is_from_train_and_dev_worlds_only() -> None:
+    from blockmover.probes import SHIPPED, read_probes
+
+    probes = read_probes(SHIPPED)
+    assert len(probes) > 500
+    assert {p.split for p in probes} == {"train", "dev"}
+
+
+@pytest.mark.slow
+def test_shipped_weights_reproduce_their_recorded_dev_metrics(data_dir) -> None:
+    from blockmover.checkpoint import load_weights
+    from blockmover.evaluate import evaluate_members, load_runs
+    from blockmover.predict import BEST, shipped_run
+
+    folder = shipped_run()
+    _, meta = load_weights(folder / BEST)
+    recorded = meta["dev_metrics"]
+    metrics = evaluate_members(load_runs([]), "dev", data_dir).metrics
+    assert metrics["source_acc"] == recorded["source_acc"]
+    for key in ("source_mean", "source_median", "target_mean", "target_median"):
+        assert abs(metrics[key] - recorded[key]) < 1e-4, key
+    assert meta["config"]["name"] == "best"
+
+
+@pytest.mark.slow
+def test_evaluate_reports_reference_accuracy(data_dir, capsys) -> None:
+    from typer.testing import CliRunner
+
+    from blockmover.cli import app
+
+    result = CliRunner().invoke(app, ["evaluate", "--split", "dev", "--data-dir", str(data_dir)])
+    assert result.exit_code == 0, result.output
+    last = json.loads(result.output.strip().splitlines()[-1])
+    assert 0.0 <= last["reference_acc"] <= 1.0
+    assert last["reference_n"] == 180  # dev: 180 of 360 instructions have a gold reference
