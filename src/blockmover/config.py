@@ -15,13 +15,14 @@ variant is one member here plus one registry entry.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar, get_type_hints
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from blockmover.constants import BOARD_HALF_EXTENT
@@ -42,7 +43,9 @@ __all__ = [
     "TargetLoss",
     "TrainConfig",
     "config_from_dict",
+    "check_ranges",
     "config_to_dict",
+    "config_yaml",
     "load_config",
     "save_config",
     "shipped_configs",
@@ -199,6 +202,86 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric setting may take: `low` to `high`, each end included unless open."""
+
+    low: float
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def holds(self, value: float) -> bool:
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        low = f"above {_number(self.low)}" if self.low_open else _number(self.low)
+        if self.high == math.inf:
+            return low if self.low_open else f"{low} or more"
+        high = f"below {_number(self.high)}" if self.high_open else _number(self.high)
+        return f"{low} to {high}" if not self.low_open else f"{low} and {high}"
+
+
+def _number(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
+
+
+MAX_SIZE = 65536  # far above any useful width; a typo of 10**12 is refused, not allocated
+_SIZE = Range(1, MAX_SIZE)
+_POSITIVE = Range(0, low_open=True)
+_NON_NEGATIVE = Range(0)
+RANGES: dict[str, Range] = {
+    "seed": Range(-(2**63), 2**64 - 1),  # what torch.manual_seed takes
+    "model.embedding_dim": _SIZE,
+    "model.hidden_dim": _SIZE,
+    "model.block_dim": _SIZE,
+    "model.cnn_kernel_sizes": Range(1, 64),  # each of them
+    "model.cnn_filters": _SIZE,
+    "model.offset_hidden": _SIZE,
+    "model.dropout": Range(0, 1, high_open=True),
+    "model.board_half_extent": _POSITIVE,
+    "model.feature_scale": _POSITIVE,
+    "model.max_words": Range(1, 1000),
+    "loss.anneal_samples": Range(1, 1000),  # each of them
+    "loss.anneal_expectation_epochs": Range(0, 100_000),
+    "loss.anneal_stage_epochs": Range(1, 100_000),
+    "loss.samples": Range(1, 1000),
+    "loss.offset_std": _POSITIVE,
+    "loss.source_weight": _NON_NEGATIVE,
+    "train.epochs": Range(1, 100_000),
+    "train.batch_size": Range(1, 1_000_000),
+    "train.lr": _POSITIVE,
+    "train.weight_decay": _NON_NEGATIVE,
+    "train.clip_norm": _POSITIVE,
+    "train.local_noise": _NON_NEGATIVE,
+    "train.global_noise": _NON_NEGATIVE,
+    "train.threads": Range(0, 4096),  # 0: torch's default
+}
+"""Dotted key -> the values it may take; every numeric setting has one, checked when a config
+loads (lists: each item, and the list must not be empty)."""
+
+
+def check_ranges(cfg: Config, where: str | None = None) -> Config:
+    """`cfg`, or ConfigError naming the first key out of range, its valid range and `where`
+    the config came from (a file of a run folder)."""
+    prefix = f"{where}: " if where else ""
+    for key, allowed in RANGES.items():
+        section, _, name = key.rpartition(".")
+        value = getattr(getattr(cfg, section) if section else cfg, name)
+        items = value if isinstance(value, list) else [value]
+        if isinstance(value, list) and not value:
+            raise ConfigError(f"{prefix}{key} is empty: give a list of numbers, each {allowed}")
+        for item in items:
+            if isinstance(item, bool) or not allowed.holds(item):
+                each = "each number" if isinstance(value, list) else "it"
+                raise ConfigError(f"{prefix}{key} cannot be {value!r}: {each} must be {allowed}")
+    return cfg
+
+
 def shipped_configs() -> dict[str, Path]:
     """Name -> path of each config shipped inside the package."""
     folder = resources.files("blockmover") / "configs"
@@ -290,8 +373,15 @@ def load_config(name_or_path: str = "full", overrides: list[str] | None = None) 
     schema = OmegaConf.structured(Config(name=path.stem))
     try:
         from_file = OmegaConf.load(path)
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a config") from None
     except Exception as err:  # yaml errors come in many types
-        raise ConfigError(f"{path}: not valid YAML ({err})") from None
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(err).split())})") from None
+    if not isinstance(from_file, DictConfig):
+        raise ConfigError(
+            f"{path}: a config file is a mapping of sections to settings "
+            f"(e.g. 'train: {{epochs: 10}}'), not a {type(from_file).__name__.removesuffix('Config').lower()}"
+        )
     cfg = _merge(schema, from_file, str(path))
     for item in overrides or []:
         if "=" not in item:
@@ -301,8 +391,21 @@ def load_config(name_or_path: str = "full", overrides: list[str] | None = None) 
             raise ConfigError(
                 f"unknown key '{key}' in --set. Valid keys: {', '.join(valid_keys())}"
             )
-        cfg = _merge(cfg, OmegaConf.from_dotlist([item]), f"--set {item}")
-    return OmegaConf.to_object(cfg)  # type: ignore[return-value]
+        try:
+            dotted = OmegaConf.from_dotlist([item])
+        except Exception as err:  # the value is parsed as YAML, whose errors come in many types
+            reason = " ".join(str(err).split())
+            raise ConfigError(f"--set {item}: the value is not valid YAML ({reason})") from None
+        cfg = _merge(cfg, dotted, f"--set {item}")
+    return check_ranges(_to_object(cfg, str(path)))
+
+
+def _to_object(cfg: Any, where: str) -> Config:
+    try:
+        return OmegaConf.to_object(cfg)  # type: ignore[return-value]
+    except OmegaConfBaseException as err:  # e.g. an interpolation that cannot be resolved
+        reason = str(getattr(err, "msg", err)).splitlines()[0]
+        raise ConfigError(f"{where}: {reason}") from None
 
 
 def _plain(value: Any) -> Any:
@@ -320,11 +423,46 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
     return _plain(dataclasses.asdict(cfg))
 
 
-def config_from_dict(values: dict[str, Any]) -> Config:
-    """Inverse of `config_to_dict`, strict about keys."""
-    return OmegaConf.to_object(_merge(OmegaConf.structured(Config), values, "saved config"))  # type: ignore[return-value]
+def _interpolation(values: Any, prefix: str = "") -> str | None:
+    """The dotted key of the first string holding `${` (an OmegaConf interpolation), or None."""
+    if isinstance(values, dict):
+        for key, value in values.items():
+            found = _interpolation(value, f"{prefix}{key}.")
+            if found:
+                return found
+    elif isinstance(values, list):
+        for i, value in enumerate(values):
+            found = _interpolation(value, f"{prefix}{i}.")
+            if found:
+                return found
+    elif isinstance(values, str) and "${" in values:
+        return prefix.rstrip(".") or "the config"
+    return None
+
+
+def config_from_dict(values: Any, where: str = "saved config") -> Config:
+    """Inverse of `config_to_dict`, strict about keys, for configs read from run folders (which
+    users download and share): plain values only. A string holding `${` is refused before
+    OmegaConf sees it, so an interpolation (`${oc.env:SECRET}`) is never resolved."""
+    if not isinstance(values, dict):
+        raise ConfigError(
+            f"{where}: a config is a mapping of sections, not {type(values).__name__}"
+        )
+    key = _interpolation(values)
+    if key is not None:
+        raise ConfigError(
+            f"{where}: {key} holds '${{' (an OmegaConf interpolation); a saved config holds "
+            "plain values only"
+        )
+    cfg = _to_object(_merge(OmegaConf.structured(Config), values, where), where)
+    return check_ranges(cfg, where)
+
+
+def config_yaml(cfg: Config) -> str:
+    """The text of a run folder's `config.yaml`: the plain dict, choices as their strings."""
+    return OmegaConf.to_yaml(OmegaConf.create(config_to_dict(cfg)))
 
 
 def save_config(cfg: Config, path: Path) -> None:
     """`config.yaml` of a run folder: the plain dict, so choices are written as their strings."""
-    path.write_text(OmegaConf.to_yaml(OmegaConf.create(config_to_dict(cfg))))
+    path.write_text(config_yaml(cfg))
