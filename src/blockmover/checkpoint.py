@@ -1,18 +1,26 @@
 """Run-folder files: one writer and one reader for each.
 
-A run folder holds `config.yaml`, `vocab.json`, `metrics.jsonl` (one line per epoch),
-`best.safetensors` and `last.safetensors` (weights only; the config and vocabulary ride along
-as metadata, so a weights file loads without executing code), `state.pt` (optimizer and random
-generator state for resuming; loaded with `weights_only=True`), `provenance.json`.
-Every file is written to a temporary name and renamed, so a killed run never leaves half a file.
+A run folder holds `config.yaml`, `config.json`, `vocab.json`, `metrics.jsonl` (one line per
+epoch), `best.safetensors` and `last.safetensors` (weights only; the config and vocabulary ride
+along as metadata, so a weights file loads without executing code), `state.pt` (optimizer and
+random generator state for resuming; loaded with `weights_only=True`), `provenance.json`, and
+`.lock`, which the one process writing the folder holds (`lock_run_folder`).
+Every file is written to a temporary name and renamed, so a killed run never leaves half a file,
+and a file replaced by a symlink is replaced, never written through. All get one mode (0666
+less the umask: 0644 usually).
+
+Run folders are shared and downloaded, so reading one trusts nothing in it: a file that is not
+what its name says is a CheckpointError naming it, never a library traceback.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import tempfile
-from collections.abc import Callable
+import pickle
+import secrets
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -20,18 +28,23 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
-from blockmover.errors import CheckpointError
+from blockmover.errors import CheckpointError, RunError
 
 BEST, LAST, STATE, METRICS = "best.safetensors", "last.safetensors", "state.pt", "metrics.jsonl"
+LOCK = ".lock"
 
 
 def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
-    """Call `write(tmp_path)` then rename onto `path`."""
+    """Call `write(tmp_path)` then rename onto `path` (which replaces a symlink there, not the
+    file it points to). The temporary file is created like any other file (mode 0666 less the
+    umask), not 0600 as `tempfile.mkstemp` would make it."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    mode = os.stat(tmp).st_mode & 0o777  # what the umask makes of 0666
     try:
-        write(Path(tmp))
+        write(tmp)
+        os.chmod(tmp, mode)  # some writers (safetensors) make their own file, 0600
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -55,16 +68,51 @@ def save_weights(path: Path, module: HasWeights, metadata: dict[str, Any]) -> No
     atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata=meta))
 
 
-def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """(state dict, metadata) from a safetensors file; CheckpointError names an unreadable one."""
+def damaged_weights(path: Path, reason: str) -> CheckpointError:
+    """The one message for a weights file that cannot be used."""
+    return CheckpointError(
+        f"{path} is damaged or not a blockmover weights file ({reason}); "
+        "train the run again or fetch the folder again"
+    )
+
+
+def _short(err: BaseException) -> str:
+    """A library's reason in one line, without advice to load unsafely (torch suggests
+    `weights_only=False` for a file it refuses: never do that for a shared run folder)."""
+    text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    if "weights_only" in str(err) or "Weights only load failed" in text:
+        return "it holds objects other than tensors and plain values"
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+def read_header(path: Path) -> tuple[dict[str, tuple[int, ...]], dict[str, Any]]:
+    """(tensor name -> shape, metadata) of a safetensors file, from its header alone: nothing
+    is loaded or allocated, so the shapes can be checked before a model is built."""
     try:
         with safe_open(str(path), framework="pt") as handle:
-            meta = {k: json.loads(v) for k, v in (handle.metadata() or {}).items()}
+            raw = handle.metadata() or {}
+            shapes = {k: tuple(handle.get_slice(k).get_shape()) for k in handle.keys()}  # noqa: SIM118
+    except (OSError, SafetensorError, ValueError) as err:
+        raise damaged_weights(path, _short(err)) from None
+    except Exception as err:  # safetensors raises plain Exceptions for some bad headers
+        raise damaged_weights(path, f"{type(err).__name__}: {_short(err)}") from None
+    meta = {}
+    for key, value in raw.items():
+        try:
+            meta[key] = json.loads(value)
+        except (json.JSONDecodeError, RecursionError):
+            raise damaged_weights(path, f"its metadata '{key}' is not JSON") from None
+    return shapes, meta
+
+
+def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """(state dict, metadata) of a safetensors file; CheckpointError names an unreadable one.
+    A reader that builds a model from the metadata checks `read_header`'s shapes first."""
+    _, meta = read_header(path)
+    try:
         return load_file(str(path)), meta
-    except (OSError, SafetensorError, json.JSONDecodeError) as err:
-        raise CheckpointError(
-            f"{path}: cannot read it as a blockmover weights file ({err}); train the run again"
-        ) from None
+    except (OSError, SafetensorError, ValueError, RuntimeError) as err:
+        raise damaged_weights(path, _short(err)) from None
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
@@ -72,19 +120,81 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
 
 
 def load_state(path: Path) -> dict[str, Any]:
+    """The resume state, loaded with `weights_only=True` (tensors and plain types only)."""
     try:
-        return torch.load(path, weights_only=True)
-    except (OSError, RuntimeError, EOFError) as err:
-        raise CheckpointError(
-            f"{path}: cannot read this resume state ({err}); delete the run folder to start over"
-        ) from None
+        state = torch.load(path, weights_only=True)
+    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as err:
+        raise damaged_state(path, _short(err)) from None
+    except Exception as err:  # a crafted pickle can raise nearly anything while it is refused
+        raise damaged_state(path, f"{type(err).__name__}: {_short(err)}") from None
+    if not isinstance(state, dict):
+        raise damaged_state(path, f"it holds a {type(state).__name__}, not a dict")
+    return state
+
+
+def damaged_state(path: Path, reason: str) -> CheckpointError:
+    return CheckpointError(
+        f"{path} is damaged or not a blockmover resume state ({reason}); "
+        "delete the run folder (or that file) to start over"
+    )
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    """The metrics log, one dict per epoch; CheckpointError names a line that is not one."""
     path = Path(run_dir) / METRICS
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"cannot read {path} ({_short(err)})") from None
+    rows = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
+            row = None
+        if not isinstance(row, dict):
+            raise CheckpointError(
+                f"{path}, line {number}, is not a metrics record (one JSON object a line); "
+                "delete the run folder to start over"
+            )
+        rows.append(row)
+    return rows
+
+
+@contextlib.contextmanager
+def lock_run_folder(run_dir: Path) -> Iterator[None]:
+    """Hold the run folder's writer lock for the block, or RunError naming the folder and the
+    pid of the process that holds it.
+
+    An OS lock (`flock` on `.lock`): the kernel releases it when its holder exits, however it
+    exits, so a run killed with -9 never leaves a stale lock and a resume never waits. The lock
+    file itself stays (deleting it would let two writers lock two different files).
+    """
+    import fcntl  # Unix; the trainer runs on Linux and macOS
+
+    path = Path(run_dir) / LOCK
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as err:
+        raise RunError(f"cannot create the lock file {path} ({_short(err)})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            raise RunError(
+                f"{run_dir} is being written by another process (pid {holder}); "
+                "wait for it to finish or stop it, or give another folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def write_metrics(run_dir: Path, rows: list[dict[str, Any]]) -> None:

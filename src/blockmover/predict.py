@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
-from blockmover.checkpoint import BEST, LAST, load_weights
-from blockmover.config import Config, config_from_dict
+from blockmover.checkpoint import BEST, LAST, damaged_weights, load_weights, read_header
+from blockmover.config import Config, ConfigError, config_from_dict
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Batch, Vocab, length_sorted_chunks
 from blockmover.errors import InputError, RunError
@@ -62,14 +63,65 @@ def load_run(
         raise RunError(
             f"{run_dir} is not a trained run ({hint}): train one with `blockmover train --out {run_dir}`"
         )
-    state, meta = load_weights(path)
-    cfg = config_from_dict(meta["config"])
-    vocab = Vocab(meta["vocab"])
+    shapes, meta = read_header(path)
+    cfg, vocab, epoch = _metadata(path, meta)
+    # The config's shapes against the tensors' before anything is allocated: the skeleton is
+    # built on the meta device, which holds shapes only.
+    with torch.device("meta"):
+        skeleton = build_model(cfg.model, len(vocab))
+    expected = {k: tuple(v.shape) for k, v in skeleton.state_dict().items()}
+    _check_shapes(path, expected, shapes)
+    state, _ = load_weights(path)
     model = build_model(cfg.model, len(vocab))
-    model.load_state_dict(state)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as err:  # dtypes, or anything the shape check let through
+        raise damaged_weights(path, str(err).strip().splitlines()[0][:160]) from None
     model.to(device)
     model.eval()
-    return TrainedModel(run_dir, cfg, vocab, model, int(meta.get("epoch", -1)))
+    return TrainedModel(run_dir, cfg, vocab, model, epoch)
+
+
+def _metadata(path: Path, meta: dict[str, Any]) -> tuple[Config, Vocab, int]:
+    """The config, vocabulary and epoch a weights file carries, checked (they are untrusted)."""
+    missing = [k for k in ("config", "vocab") if k not in meta]
+    if missing:
+        raise damaged_weights(path, f"its metadata has no {' or '.join(missing)}")
+    try:
+        cfg = config_from_dict(meta["config"], where=f"the config in {path}")
+    except ConfigError as err:
+        raise damaged_weights(path, str(err)) from None
+    words = meta["vocab"]
+    if not isinstance(words, list) or not words or not all(isinstance(w, str) for w in words):
+        raise damaged_weights(path, "its vocabulary is not a list of words")
+    epoch = meta.get("epoch", -1)
+    if isinstance(epoch, bool) or not isinstance(epoch, int):
+        raise damaged_weights(path, f"its epoch is {epoch!r}, not a whole number")
+    try:
+        vocab = Vocab(words)
+    except (ValueError, TypeError, KeyError) as err:
+        raise damaged_weights(path, f"its vocabulary cannot be used ({err})") from None
+    return cfg, vocab, epoch
+
+
+def _check_shapes(
+    path: Path, expected: dict[str, tuple[int, ...]], found: dict[str, tuple[int, ...]]
+) -> None:
+    """CheckpointError unless the file has exactly the tensors, of exactly the shapes, that
+    its config's model has."""
+    missing = sorted(set(expected) - set(found))
+    extra = sorted(set(found) - set(expected))
+    if missing or extra:
+        what = [f"no tensor {missing[0]}"] if missing else []
+        what += [f"an unexpected tensor {extra[0]}"] if extra else []
+        raise damaged_weights(path, f"its config does not match its tensors: {', '.join(what)}")
+    for name, shape in expected.items():
+        if found[name] != shape:
+            raise damaged_weights(
+                path,
+                f"its config does not match its tensors: {name} has shape "
+                f"{list(found[name])}, the config's model needs {list(shape)}",
+            )
 
 
 @dataclass
