@@ -26,14 +26,18 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 import blockmover
 from blockmover.checkpoint import (
     BEST,
     LAST,
+    LOCK,
     STATE,
+    damaged_state,
     load_state,
+    lock_run_folder,
     read_metrics,
     save_state,
     save_weights,
@@ -45,13 +49,14 @@ from blockmover.config import (
     GlobalNoise,
     Selection,
     TrainConfig,
+    config_from_dict,
     config_to_dict,
-    save_config,
+    config_yaml,
 )
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import SPLIT_FILES, Batch, Vocab, length_sorted_chunks, load_split, make_batch
 from blockmover.download import DATA_FILES
-from blockmover.errors import TrainingError
+from blockmover.errors import RunError, TrainingError
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.metrics import compute_metrics
 from blockmover.model import ModelFamily, build_model
@@ -191,9 +196,36 @@ def train(
     device: str | torch.device = "cpu",
     progress: bool = True,
 ) -> Path:
-    """Train `cfg` into `out_dir` (resuming it if it holds an unfinished run of the same config)."""
+    """Train `cfg` into `out_dir` (resuming it if it holds an unfinished run of the same config).
+
+    The folder has one writer at a time: this call holds its lock (`lock_run_folder`) from
+    before it reads the folder until it returns, whichever engine runs it, and a second writer
+    gets a RunError naming the holder's pid.
+    """
     out_dir = Path(out_dir)
-    device = torch.device(device)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunError(f"{out_dir} is a file, not a run folder; give --out a folder")
+    created = not out_dir.exists()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunError(f"cannot create the run folder {out_dir} ({err.strerror or err})") from None
+    with lock_run_folder(out_dir):
+        try:
+            return _train(cfg, out_dir, data_dir, torch.device(device), progress)
+        except BaseException:
+            if created and {p.name for p in out_dir.iterdir()} == {LOCK}:
+                # Nothing was written (e.g. the data is missing): leave no empty folder behind.
+                (out_dir / LOCK).unlink()
+                out_dir.rmdir()
+            raise
+
+
+def _train(
+    cfg: Config, out_dir: Path, data_dir: str | Path | None, device: torch.device, progress: bool
+) -> Path:
+    # The folder is checked before the data loads: a run folder that cannot resume fails at once.
+    resume = _resume_point(cfg, out_dir)
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
     train_examples, dev_examples = load_split("train", data_dir), load_split("dev", data_dir)
@@ -208,15 +240,11 @@ def train(
     criterion = Criterion(cfg.loss, model.sentence_dim).to(device)
     params = list(model.parameters()) + list(criterion.parameters())
     optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
-    resume = _prepare_folder(cfg, out_dir, vocab, device)
     if resume.start_epoch > 0:
-        state = load_state(out_dir / STATE)
-        model.load_state_dict(state["model"])
-        criterion.load_state_dict(state["criterion"])
-        optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"])
-        generator.set_state(state["generator"])
+        _restore(out_dir / STATE, model, criterion, optimizer, generator)
     metrics_log = read_metrics(out_dir)[: resume.start_epoch]
+    # Written only once the folder is known to be usable: a resume that fails leaves it as it was.
+    _write_run_files(cfg, out_dir, vocab, device, fresh=resume.start_epoch == 0)
     schedule = annealing_schedule(cfg.loss, cfg.train.epochs)
     meta = {"config": config_to_dict(cfg), "vocab": vocab.to_list()}
 
@@ -224,7 +252,7 @@ def train(
     if bar:
         bar.start()
         task = bar.add_task(
-            f"train {cfg.name} seed {cfg.seed}",
+            f"train {escape(cfg.name)} seed {cfg.seed}",  # the name comes from a file name
             total=cfg.train.epochs,
             completed=resume.start_epoch,
             status="",
@@ -342,25 +370,68 @@ def _train_epoch(
     }
 
 
-def _prepare_folder(cfg: Config, out_dir: Path, vocab: Vocab, device: torch.device) -> Resume:
-    """Start a run folder, or check that the one there is this config and say where to resume."""
-    config_path = out_dir / "config.yaml"
-    if (out_dir / STATE).exists():
-        saved = json.loads((out_dir / "config.json").read_text())
-        if _resumable(saved) != _resumable(config_to_dict(cfg)):
-            raise TrainingError(
-                f"{out_dir} holds a run of a different config; give another --out or delete it"
-            )
-        write_text(out_dir / "config.json", json.dumps(config_to_dict(cfg), indent=2))
-        save_config(cfg, config_path)
-        state = load_state(out_dir / STATE)
-        return Resume(state["epoch"], state["best_score"], state["best_epoch"])
-    out_dir.mkdir(parents=True, exist_ok=True)
-    save_config(cfg, config_path)
+def _resume_point(cfg: Config, out_dir: Path) -> Resume:
+    """Where to start: epoch 0 in a new folder, else after the last finished epoch of the run
+    there, which must be this config. Reads only; every file it reads names itself if unusable."""
+    if not (out_dir / STATE).exists():
+        return Resume()
+    path = out_dir / "config.json"
+    try:
+        text = path.read_text(encoding="utf-8")
+        saved = config_from_dict(json.loads(text), where=str(path))
+    except FileNotFoundError:
+        raise RunError(
+            f"{out_dir} has a {STATE} but no config.json; delete the folder to start over"
+        ) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+        raise RunError(
+            f"{path} is not a readable run config ({err}); delete the run folder to start over"
+        ) from None
+    if _resumable(config_to_dict(saved)) != _resumable(config_to_dict(cfg)):
+        raise TrainingError(
+            f"{out_dir} holds a run of a different config; give another --out or delete it"
+        )
+    read_metrics(out_dir)  # a damaged log names itself now, not after the data loads
+    state = load_state(out_dir / STATE)
+    try:
+        start, best_score, best_epoch = state["epoch"], state["best_score"], state["best_epoch"]
+        if isinstance(start, bool) or not isinstance(start, int) or start < 1:
+            raise ValueError(f"epoch {start!r}")
+        return Resume(start, float(best_score), int(best_epoch))
+    except (KeyError, TypeError, ValueError) as err:
+        raise damaged_state(out_dir / STATE, f"no usable {err}") from None
+
+
+def _restore(
+    path: Path,
+    model: ModelFamily,
+    criterion: Criterion,
+    optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+) -> None:
+    """Load the resume state into the objects of a run, or CheckpointError naming the file."""
+    state = load_state(path)
+    try:
+        model.load_state_dict(state["model"])
+        criterion.load_state_dict(state["criterion"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        generator.set_state(state["generator"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        reason = str(err).strip().splitlines()[0][:160] if str(err).strip() else repr(err)
+        raise damaged_state(path, f"it does not fit this run: {reason}") from None
+
+
+def _write_run_files(
+    cfg: Config, out_dir: Path, vocab: Vocab, device: torch.device, fresh: bool
+) -> None:
+    """config.yaml and config.json (a resumed run may have more epochs); in a new folder also
+    vocab.json and provenance.json. Each through a temporary file and a rename."""
+    write_text(out_dir / "config.yaml", config_yaml(cfg))
     write_text(out_dir / "config.json", json.dumps(config_to_dict(cfg), indent=2))
-    write_text(out_dir / "vocab.json", json.dumps(vocab.to_list()))
-    write_text(out_dir / "provenance.json", json.dumps(provenance(cfg, device), indent=2))
-    return Resume()
+    if fresh:
+        write_text(out_dir / "vocab.json", json.dumps(vocab.to_list()))
+        write_text(out_dir / "provenance.json", json.dumps(provenance(cfg, device), indent=2))
 
 
 def _resumable(values: dict[str, Any]) -> dict[str, Any]:
