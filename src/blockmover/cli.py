@@ -16,6 +16,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 import blockmover
@@ -60,7 +61,8 @@ def _user_errors(command):
             message = str(e)
             if isinstance(e, DataError) and "--data-dir" not in message:
                 message += " (give the data folder with --data-dir DIR)"
-            err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+            # The message holds the user's text (paths, values): never read it as markup.
+            err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             err.print("interrupted; run the same command again to resume where it stopped")
@@ -141,8 +143,10 @@ def train(
     Interrupted and run again with the same --out, it resumes from the last finished epoch.
     """
     from blockmover.config import load_config
+    from blockmover.runner import watch_parent
     from blockmover.train import train as run_training
 
+    watch_parent()  # started by `reproduce`: end with it
     cfg = load_config(config, [*(overrides or []), f"seed={seed}"])
     run = run_training(cfg, out_dir, data_dir, _device(device), progress=not quiet)
     from blockmover.checkpoint import read_metrics
@@ -152,7 +156,7 @@ def train(
     if best:
         err.print(
             f"best epoch {best['epoch']}: dev source acc {best['dev_source_acc']:.3f}, "
-            f"target mean {best['dev_target_mean']:.2f} blocks -> {run}"
+            f"target mean {best['dev_target_mean']:.2f} blocks -> {escape(str(run))}"
         )
 
 
@@ -191,7 +195,7 @@ def predict_command(
         members = load_runs(run_dirs, _device(device))
         result = evaluate_members(members, split, data_dir)
         write_jsonl(output, prediction_rows(result))
-        err.print(f"wrote {len(result.examples)} predictions to {output}")
+        err.print(f"wrote {len(result.examples)} predictions to {escape(str(output))}")
         return
     if instruction is None:
         raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
@@ -264,7 +268,10 @@ def evaluate(
         intervals = bootstrap_moves(result.errors, moves, resamples=bootstrap)
     m = result.metrics
     label = Path(run_dirs[0]).name if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
-    title = f"{split} split, {len(result.examples)} instructions (distances in block lengths)"
+    label = escape(label)
+    title = (
+        f"{escape(split)} split, {len(result.examples)} instructions (distances in block lengths)"
+    )
     table = Table("", *(c.replace("_", " ") for c in METRIC_COLUMNS), title=title)
     table.add_row(label, *_cells(m))
     name = members[0].config.name + ("-ensemble" if len(members) > 1 else "")
@@ -345,7 +352,11 @@ def reproduce_command(
     )
     if report.failed:
         for name, why in report.failed.items():
-            err.print(f"[bold red]failed:[/] {name}: {why}", highlight=False, soft_wrap=True)
+            err.print(
+                f"[bold red]failed:[/] {escape(name)}: {escape(why)}",
+                highlight=False,
+                soft_wrap=True,
+            )
         err.print("the tables leave the failed runs out; fix them and run the same command again")
         raise typer.Exit(1)
 
@@ -392,7 +403,7 @@ def render(
         rows = read_metrics(run_dirs[0])
         if not rows:
             raise InputError(f"{run_dirs[0]} has no metrics.jsonl yet; train it first")
-        err.print(f"wrote {viz.render_curves(output, rows)}")
+        err.print(f"wrote {escape(str(viz.render_curves(output, rows)))}")
         return
     from blockmover.evaluate import evaluate_members, load_runs
 
@@ -414,14 +425,14 @@ def render(
             reference_probs=r.reference_probs,
             target=r.target,
         )
-        err.print(f"wrote {path}")
+        err.print(f"wrote {escape(str(path))}")
         return
     result = evaluate_members(members, split, data_dir)
     paths = viz.render_split_examples(
         result, split, output, index=index, worst=worst, best=best, image_format=image_format
     )
     for path in paths:
-        err.print(f"wrote {path}")
+        err.print(f"wrote {escape(str(path))}")
 
 
 @app.command()
@@ -452,6 +463,8 @@ def serve(
     from blockmover.evaluate import load_runs
     from blockmover.serve import allowed_hosts, run, scene_examples_for_page
 
+    if not 1 <= port <= 65535:
+        raise InputError(f"--port takes a TCP port, 1 to 65535, not {port}")
     if not 0 < body_timeout < float("inf"):
         raise InputError(f"--body-timeout takes a number of seconds above 0, not {body_timeout}")
     try:
@@ -459,7 +472,7 @@ def serve(
     except ValueError as e:
         raise InputError(f"--host/--allow-host: {e}") from None
     mover = BlockMover(load_runs(run_dirs, _device(device)))
-    err.print(f"blockmover demo on http://{host}:{port}/  (Ctrl-C stops it)")
+    err.print(f"blockmover demo on http://{host}:{port}/  (Ctrl-C stops it)", markup=False)
     err.print(f"answering to the host names {', '.join(hosts)}", highlight=False, markup=False)
     run(
         DictPredictor(mover),

@@ -26,6 +26,7 @@ from typing import Any
 
 from rich.console import Console, Group
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
@@ -190,6 +191,54 @@ def _train_command(
     return command
 
 
+PARENT_ENV = "BLOCKMOVER_PARENT_PID"
+"""Set for a trainer that `reproduce` starts: the pid it must not outlive (`watch_parent`)."""
+
+
+def _die_with_parent(parent: int):
+    """The child's preexec: ask Linux to SIGKILL it when this process dies (PR_SET_PDEATHSIG),
+    and exit at once if the parent is already gone (it may have died before the call). Every
+    run file is written through a rename and the folder's lock is the kernel's, so a killed
+    trainer leaves a folder that resumes. Elsewhere `watch_parent` in the child does the job.
+
+    libc is looked up here, in the parent: between fork and exec the child must not import or
+    dlopen (another thread of ours may hold those locks)."""
+    prctl = None
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    PR_SET_PDEATHSIG = 1
+
+    def preexec() -> None:
+        if prctl is not None:
+            prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return preexec
+
+
+def watch_parent(interval: float = 1.0) -> None:
+    """In a trainer started by `reproduce` (PARENT_ENV set): a daemon thread that ends the
+    process as soon as its parent is gone, a second line behind PR_SET_PDEATHSIG (which is
+    Linux-only, and tied to the thread that started the child)."""
+    import threading
+
+    parent = os.environ.get(PARENT_ENV, "")
+    if not parent.isdigit():
+        return
+    pid = int(parent)
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != pid:
+                os._exit(1)  # the lock and the renamed files need no cleanup
+            time.sleep(interval)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
 def _tail(path: Path, lines: int = 15) -> str:
     try:
         text = path.read_text(errors="replace").rstrip().splitlines()
@@ -244,7 +293,7 @@ class _Progress:
         for job in running:
             k = epochs_done(job.spec.folder)
             table.add_row(
-                job.spec.name,
+                escape(job.spec.name),
                 f"{k}/{job.spec.epochs}",
                 _duration(time.perf_counter() - job.started),
             )
@@ -290,14 +339,22 @@ def train_runs(
             report.failed[spec.name] = (
                 f"{spec.folder}: {reason}; move it away or give another --runs"
             )
-            console.print(f"[bold red]{spec.name}:[/] {report.failed[spec.name]}", highlight=False)
+            console.print(
+                f"[bold red]{escape(spec.name)}:[/] {escape(report.failed[spec.name])}",
+                highlight=False,
+            )
         elif is_done(spec):
             report.reused.append(spec.name)
         else:
             pending.append(spec)
     progress = _Progress(len(specs), len(report.reused), jobs)
     running: list[_Job] = []
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+        PARENT_ENV: str(os.getpid()),
+    }
     try:
         with Live(
             progress.render(running, pending, len(report.failed)),
@@ -309,13 +366,15 @@ def train_runs(
                 while pending and len(running) < jobs:
                     spec = pending.pop(0)
                     spec.folder.mkdir(parents=True, exist_ok=True)
-                    log = (spec.folder / "train.log").open("w")
+                    # Appended: a trainer refused by another writer's lock must not cut its log.
+                    log = (spec.folder / "train.log").open("a")
                     process = subprocess.Popen(
                         _train_command(spec, data_dir, device, overrides),
                         stdout=log,
                         stderr=subprocess.STDOUT,
                         env=env,
                         start_new_session=True,  # Ctrl-C reaches us only; we stop the children
+                        preexec_fn=_die_with_parent(os.getpid()),
                     )
                     running.append(
                         _Job(spec, process, log, time.perf_counter(), epochs_done(spec.folder))
@@ -334,8 +393,9 @@ def train_runs(
                         why = f"exit code {code}" if code else "it ended without finishing"
                         report.failed[job.spec.name] = why
                         live.console.print(
-                            f"[bold red]{job.spec.name} failed ({why}); the last lines of "
-                            f"{job.spec.folder / 'train.log'}:[/]\n{_tail(job.spec.folder / 'train.log')}",
+                            f"[bold red]{escape(job.spec.name)} failed ({why}); the last lines of "
+                            f"{escape(str(job.spec.folder / 'train.log'))}:[/]\n"
+                            + escape(_tail(job.spec.folder / "train.log")),
                             highlight=False,
                         )
                 live.update(progress.render(running, pending, len(report.failed)))
@@ -404,6 +464,11 @@ def reproduce(
         )
     if seeds < 1:
         raise InputError("--seeds must be at least 1")
+    if jobs is not None and jobs < 1:
+        raise InputError(f"--jobs takes 1 or more, not {jobs}")
+    for option, folder in (("--runs", Path(runs)), ("--out", Path(out))):
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"{option} {folder} is a file; give a folder (made if missing)")
     began = time.perf_counter()
     specs = plan_runs(chosen, seeds, runs, overrides)
     training = train_runs(specs, jobs, data_dir, device, overrides, console)
@@ -423,5 +488,5 @@ def reproduce(
             done.setdefault(spec.config, []).append(Run(spec.config, spec.seed, spec.folder))
     paths = build_tables(done, seeds, out, Scorer(data_dir, device), wall)
     for name, path in paths.items():
-        console.print(f"wrote {name}: {path}", highlight=False)
+        console.print(f"wrote {name}: {escape(str(path))}", highlight=False)
     return ReproduceReport(training, paths, time.perf_counter() - began)
