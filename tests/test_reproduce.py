@@ -135,7 +135,8 @@ def test_a_half_trained_run_is_finished_and_a_broken_one_reported(tmp_path, data
     assert len(lines) == 2 and lines[0] == first.strip()  # resumed: epoch 0 kept as it was
     assert (runs / "full-0" / "provenance.json").stat().st_mtime_ns == started
     shown = console.file.getvalue()
-    assert "full-1 failed" in shown and "UnpicklingError" in shown  # the log's tail
+    assert "full-1 failed" in shown and "not a blockmover resume state" in shown  # the log's tail
+    assert "Traceback" not in shown
     table1 = (tmp_path / "results" / "table1.md").read_text()
     assert "| Full Model (Expectation) | 1 |" in table1  # the failed run is left out
 

@@ -1,0 +1,170 @@
+"""kill -9 (issue 11): of `train` mid-epoch and right after an epoch's metrics line, then a resume
+that ends exactly where an uninterrupted run ends; of `reproduce`, whose trainer must not outlive
+it, and whose rerun finishes without retraining the finished runs. Tiny models on the real data,
+one thread, so each run takes seconds."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from rich.console import Console
+from safetensors.torch import load_file
+from toys import TINY
+from typer.testing import CliRunner
+
+from blockmover.checkpoint import BEST, LAST, LOCK, METRICS, STATE, lock_run_folder
+from blockmover.cli import app
+from blockmover.runner import reproduce
+
+pytestmark = pytest.mark.slow
+runner = CliRunner()
+EPOCHS = 3
+SETTINGS = [*TINY, f"train.epochs={EPOCHS}", "train.batch_size=128", "train.threads=1"]
+
+
+def _train_args(run: Path, data_dir: Path) -> list[str]:
+    sets = [arg for kv in SETTINGS for arg in ("--set", kv)]
+    return ["train", "--out", str(run), "--quiet", "--data-dir", str(data_dir), *sets]
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory, data_dir) -> Path:
+    """The uninterrupted run."""
+    run = tmp_path_factory.mktemp("straight") / "run"
+    result = runner.invoke(app, _train_args(run, data_dir))
+    assert result.exit_code == 0, result.output
+    return run
+
+
+def _lines(run: Path) -> list[str]:
+    path = run / METRICS
+    return path.read_text().splitlines() if path.exists() else []
+
+
+def _comparable(run: Path) -> list[dict]:
+    """The metrics log without the wall-clock seconds; every line whole JSON."""
+    return [{k: v for k, v in json.loads(line).items() if k != "seconds"} for line in _lines(run)]
+
+
+def _start_train(run: Path, data_dir: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "blockmover.cli", *_train_args(run, data_dir)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def _wait_for(condition, timeout: float = 120.0, poll: float = 0.01) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(poll)
+
+
+def _resume_and_compare(run: Path, straight: Path, data_dir: Path) -> None:
+    result = runner.invoke(app, _train_args(run, data_dir))
+    assert result.exit_code == 0, result.output
+    assert [r["epoch"] for r in _comparable(run)] == list(range(EPOCHS))  # no duplicate lines
+    assert _comparable(run) == _comparable(straight)
+    for name in (BEST, LAST):
+        ours, theirs = load_file(str(run / name)), load_file(str(straight / name))
+        assert ours.keys() == theirs.keys()
+        assert all(torch.equal(ours[k], theirs[k]) for k in ours), name
+
+
+def test_kill_mid_epoch_then_resume(tmp_path, data_dir, straight) -> None:
+    run = tmp_path / "run"
+    process = _start_train(run, data_dir)
+    try:
+        _wait_for(lambda: len(_lines(run)) >= 1 and (run / STATE).exists())
+        time.sleep(0.3)  # into the second epoch
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert 1 <= len(_lines(run)) < EPOCHS
+    _comparable(run)  # whole lines only
+    _resume_and_compare(run, straight, data_dir)
+
+
+def test_kill_right_after_a_metrics_line_then_resume(tmp_path, data_dir, straight) -> None:
+    """Killed as soon as the second epoch's line is there: usually before that epoch's weights
+    and state are saved, so the resume must redo the epoch and replace its line."""
+    run = tmp_path / "run"
+    process = _start_train(run, data_dir)
+    try:
+        _wait_for(lambda: len(_lines(run)) >= 2, poll=0.0005)
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    _comparable(run)
+    _resume_and_compare(run, straight, data_dir)
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie waiting for a reaper counts as gone)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    return "\nState:\tZ" not in status
+
+
+def _holder(folder: Path) -> int | None:
+    try:
+        text = (folder / LOCK).read_text().strip()
+    except FileNotFoundError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to see the trainer")
+def test_kill_reproduce_leaves_no_trainer_and_the_rerun_reuses(tmp_path, data_dir) -> None:
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    overrides = [*TINY, "train.epochs=2", "train.batch_size=128"]
+    call = dict(
+        seeds=2,
+        out=out,
+        runs=runs,
+        jobs=1,
+        data_dir=data_dir,
+        configs=["full"],
+        overrides=overrides,
+    )
+    script = textwrap.dedent(f"""
+        import io
+        from pathlib import Path
+        from rich.console import Console
+        from blockmover.runner import reproduce
+        call = {call!r}
+        call.update(out=Path(call["out"]), runs=Path(call["runs"]), data_dir=Path(call["data_dir"]))
+        reproduce(**call, console=Console(file=io.StringIO()))
+    """).replace("PosixPath", "Path")
+    parent = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.DEVNULL)
+    second = runs / "full-1"
+    try:
+        # full-0 done, and full-1's trainer running (it holds the lock and wrote its pid)
+        _wait_for(lambda: (_holder(second) or 0) not in (0, parent.pid), poll=0.05)
+        trainer = _holder(second)
+        assert trainer is not None and _alive(trainer)
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    _wait_for(lambda: not _alive(trainer), timeout=10.0, poll=0.05)  # no orphan trainer
+    with lock_run_folder(second):  # and its lock went with it, at once
+        pass
+    report = reproduce(**call, console=Console(file=io.StringIO()))
+    assert report.training.reused == ["full-0"] and report.training.trained == ["full-1"]
+    assert not report.training.failed
+    assert [json.loads(line)["epoch"] for line in _lines(second)] == [0, 1]
+    assert (out / "table2.md").exists()
+    assert os.environ.get("BLOCKMOVER_PARENT_PID") is None  # the tests' own process is no trainer
