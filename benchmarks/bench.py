@@ -110,8 +110,11 @@ def main() -> None:
     report["inference"] = time_inference(members)
     try:
         report["serve"] = time_server(members)
-    except ImportError as err:
-        report["serve"] = f"skipped: {err}"
+    except (
+        ImportError,
+        RuntimeError,
+    ) as err:  # starlette's test client raises RuntimeError without httpx
+        report["serve"] = f"skipped (install the test extras for it): {err}"
     print(json.dumps(report, indent=2))
 
 
