@@ -336,7 +336,9 @@ def probe(
     scores = {}
     for split in sorted({p.split for p in probes}):
         scores[split] = score_probes([p for p in probes if p.split == split], mover.predict_many)
-    table = Table("split", "probes", "source acc", "target mean", title=f"probe set {escape(path.name)}")
+    table = Table(
+        "split", "probes", "source acc", "target mean", title=f"probe set {escape(path.name)}"
+    )
     for split, sc in scores.items():
         table.add_row(
             split, str(sc["n"]), f"{100 * sc['source_acc']:.1f}%", f"{sc['target_mean']:.2f}"
