@@ -26,7 +26,7 @@ from blockmover.config import (
 )
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import collate
-from blockmover.features import FEATURE_SETS
+from blockmover.features import FEATURE_SETS, gold_references
 from blockmover.losses import SOURCE_LOSSES, Criterion, Stage
 from blockmover.model import MODELS, build_model
 from blockmover.model.attention import ATTENTION
@@ -112,9 +112,9 @@ def test_gradient_reaches_every_parameter(name):
     model = build_model(cfg.model, len(vocab))
     criterion = Criterion(cfg.loss, model.sentence_dim)
     stage = Stage(3 if cfg.loss.target == TargetLoss.SAMPLING else 0)
-    losses = criterion(
-        forward(model, batch), batch.source, batch.target / BLOCK_LENGTH, stage, torch.Generator()
-    )
+    gold = gold_references(batch.world, batch.target, batch.source, batch.block_mask)
+    target = batch.target / BLOCK_LENGTH
+    losses = criterion(forward(model, batch), batch.source, target, stage, torch.Generator(), gold)
     losses["total"].backward()
     params = list(model.named_parameters()) + list(criterion.named_parameters())
     for pname, p in params:
