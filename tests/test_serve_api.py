@@ -306,7 +306,15 @@ def test_health(client: TestClient) -> None:
         "block_length": BLOCK_LENGTH,
         "table_y": TABLE_Y,
         "board_half_extent": BOARD_HALF_EXTENT,
+        "scenes_note": "",
     }
+
+
+def test_health_says_why_there_are_no_scenes(fake_predictor) -> None:
+    app = create_app(fake_predictor(), None, scenes_note="the data is not at /x")
+    with TestClient(app, base_url="http://localhost") as c:
+        health = c.get("/api/health").json()
+    assert health["splits"] == [] and health["scenes_note"] == "the data is not at /x"
 
 
 def test_page_and_static_files(client: TestClient) -> None:
