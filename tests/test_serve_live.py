@@ -12,6 +12,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -63,28 +65,11 @@ class Server:
         return self.log.read_text(errors="replace")
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory, data_dir):
-    folder = tmp_path_factory.mktemp("live")
-    run = write_untrained_run(folder / "run")
+@contextmanager
+def serving(args: list[str], folder: Path) -> Iterator[Server]:
+    """`blockmover serve ARGS` on a free loopback port until the block ends."""
     port, log = _free_port(), folder / "serve.log"
-    command = [
-        sys.executable,
-        "-m",
-        "blockmover.cli",
-        "serve",
-        str(run),
-        "--port",
-        str(port),
-        "--body-timeout",
-        str(BODY_TIMEOUT),
-        "--allow-host",
-        "demo.test",
-        "--data-dir",
-        str(data_dir),
-        "--device",
-        "cpu",
-    ]
+    command = [sys.executable, "-m", "blockmover.cli", "serve", *args, "--port", str(port)]
     with log.open("wb") as sink:
         process = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT)
     live = Server(port, log)
@@ -109,6 +94,15 @@ def server(tmp_path_factory, data_dir):
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, data_dir):
+    folder = tmp_path_factory.mktemp("live")
+    run = write_untrained_run(folder / "run")
+    args = [str(run), "--body-timeout", str(BODY_TIMEOUT), "--allow-host", "demo.test"]
+    with serving([*args, "--data-dir", str(data_dir), "--device", "cpu"], folder) as live:
+        yield live
 
 
 WORLD = [[-0.3, TABLE_Y, 0.4], [0.25, TABLE_Y, 0.4], [0.25, 3 * TABLE_Y, 0.4], [0.0, TABLE_Y, -0.5]]
@@ -214,3 +208,17 @@ def test_sixteen_clients_get_the_single_client_answer(server: Server) -> None:
         thread.join(timeout=max(0.1, 90 - (time.monotonic() - began)))
     assert not any(t.is_alive() for t in threads), "clients still waiting after 90 s"
     assert failures == [], failures[:5]
+
+
+def test_shipped_weights_serve_without_data(tmp_path) -> None:
+    """A fresh install: no run folder, no data; the page gets its built-in world and the reason."""
+    empty = tmp_path / "no-data"
+    empty.mkdir()
+    with serving(["--data-dir", str(empty), "--device", "cpu"], tmp_path) as live:
+        status, health = live.request("GET", "/api/health")
+        assert status == 200 and health["splits"] == []
+        assert "devset_blank.json.gz" in health["scenes_note"]
+        status, body = live.request(
+            "POST", "/api/predict", {"world": WORLD, "instruction": "move the left block"}
+        )
+        assert status == 200 and len(body["source_probs"]) == len(WORLD)
