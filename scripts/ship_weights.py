@@ -14,47 +14,52 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from blockmover.checkpoint import load_weights, save_weights
-from blockmover.config import config_to_dict, load_config
+from blockmover.config import config_from_dict, config_to_dict, load_config
 from blockmover.evaluate import evaluate_members
 from blockmover.predict import BEST, load_run
 
 DEST = Path(__file__).resolve().parents[1] / "src" / "blockmover" / "weights" / "best" / BEST
+# Settings of the experiment tree that trained the shipped run, absent from the package because
+# they were off (their value here) and not kept: dropped from the metadata when at that value.
+RETIRED = {("train", "ema"): 0.0}
 
 
 def _comparable(values: dict) -> dict:
     return {**values, "name": None, "seed": None, "train": {**values["train"], "threads": None}}
 
 
+class _Weights:
+    def __init__(self, state: dict[str, Any]) -> None:
+        self.state = state
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.state
+
+
 def main(run_dir: str) -> None:
-    run = load_run(run_dir)
-    expected = load_config("best")
-    saved = config_to_dict(run.config)
-    if _comparable(saved) != _comparable(config_to_dict(expected)):
-        raise SystemExit(f"{run_dir} was not trained with the `best` config")
-    config = {**saved, "name": "best"}
     state, meta = load_weights(Path(run_dir) / BEST)
+    config = meta["config"]
+    for (section, key), off in RETIRED.items():
+        if config[section].get(key, off) != off:
+            raise SystemExit(f"{run_dir} used {section}.{key}={config[section][key]}")
+        config[section].pop(key, None)
+    config = {**config_to_dict(config_from_dict(config)), "name": "best"}
+    if _comparable(config) != _comparable(config_to_dict(load_config("best"))):
+        raise SystemExit(f"{run_dir} was not trained with the `best` config")
     provenance_path = Path(run_dir) / "provenance.json"
     provenance = json.loads(provenance_path.read_text()) if provenance_path.exists() else {}
-    dev = evaluate_members([run], "dev").metrics
-
-    class _State:
-        def state_dict(self) -> dict:
-            return state
-
-    DEST.parent.mkdir(parents=True, exist_ok=True)
-    save_weights(
-        DEST,
-        _State(),
-        {
-            "config": config,
-            "vocab": meta["vocab"],
-            "epoch": meta.get("epoch", -1),
-            "dev_metrics": dev,
-            "provenance": {**provenance, "run": Path(run_dir).name},
-        },
-    )
+    shipped = {
+        "config": config,
+        "vocab": meta["vocab"],
+        "epoch": meta.get("epoch", -1),
+        "provenance": {**provenance, "run": Path(run_dir).name},
+    }
+    save_weights(DEST, _Weights(state), shipped)
+    dev = evaluate_members([load_run(DEST.parent)], "dev").metrics
+    save_weights(DEST, _Weights(state), {**shipped, "dev_metrics": dev})
     print(f"wrote {DEST} ({DEST.stat().st_size / 1e6:.1f} MB); dev {json.dumps(dev)}")
 
 
