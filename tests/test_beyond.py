@@ -213,3 +213,21 @@ def test_evaluate_reports_reference_accuracy(data_dir, capsys) -> None:
     last = json.loads(result.output.strip().splitlines()[-1])
     assert 0.0 <= last["reference_acc"] <= 1.0
     assert last["reference_n"] == 180  # dev: 180 of 360 instructions have a gold reference
+
+
+def test_probe_command_scores_a_probe_file_with_the_shipped_weights(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from blockmover.cli import app
+    from blockmover.probes import SHIPPED, read_probes, write_probes
+
+    probes = [p for p in read_probes(SHIPPED) if p.split == "dev"][:6]
+    path = tmp_path / "probes.jsonl"
+    write_probes(probes, path)
+    result = CliRunner().invoke(app, ["probe", "--file", str(path)])
+    assert result.exit_code == 0, result.output
+    scores = json.loads(result.output.strip().splitlines()[-1])["dev"]
+    assert scores["n"] == 6 and 0.0 <= scores["source_acc"] <= 1.0 and scores["target_mean"] > 0
+    (tmp_path / "bad.jsonl").write_text("not json\n")
+    bad = CliRunner().invoke(app, ["probe", "--file", str(tmp_path / "bad.jsonl")])
+    assert bad.exit_code == 2 and "not a probe file" in bad.output
