@@ -54,6 +54,14 @@ def block_features(
 RELATIONAL_FEATURES = 7
 
 
+def pairwise_offsets(world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, N, 3) metres -> b_j - b_i (B, N, N, 3) in block lengths, and its plane (x, z) length
+    (B, N, N): what the relational features and the relation layers read."""
+    blocks = world / BLOCK_LENGTH  # (B, N, 3)
+    delta = blocks[:, None, :, :] - blocks[:, :, None, :]  # (B, N, N, 3): b_j - b_i
+    return delta, torch.linalg.vector_norm(delta[..., [0, 2]], dim=-1)  # (B, N, N, 3), (B, N, N)
+
+
 def relational_features(world: torch.Tensor, block_mask: torch.Tensor) -> torch.Tensor:
     """(B, N, 3) metres, (B, N) mask -> (B, N, 7): features the paper's twelve lack (beyond the
     paper, `model.relational_features`), for "the second from the left", "the tower", "the middle".
@@ -61,15 +69,15 @@ def relational_features(world: torch.Tensor, block_mask: torch.Tensor) -> torch.
     Ranks along x and z are the fraction of the world's other blocks with a smaller coordinate
     (0 = leftmost / nearest the bottom of the image, 1 = rightmost / top); level is the height in
     blocks; column height counts the blocks in the block's column; top flags the highest block of
-    its column; centre is the plane distance to (0, 0) in block lengths / 4.
+    its column; centre is the plane distance to (0, 0) in block lengths / 4; the last is the rank
+    along y (height among the world's blocks).
     """
     blocks = world / BLOCK_LENGTH  # (B, N, 3)
     pair = block_mask[:, None, :] & block_mask[:, :, None]  # (B, N, N)
     others = pair.sum(-1).clamp(min=2).to(world.dtype) - 1  # (B, N)
-    delta = blocks[:, None, :, :] - blocks[:, :, None, :]  # (B, N, N, 3): b_j - b_i
+    delta, plane = pairwise_offsets(world)  # (B, N, N, 3), (B, N, N)
     smaller = (delta < -0.5) & pair[..., None]  # (B, N, N, 3): b_j clearly below b_i
     rank = smaller.sum(2).to(world.dtype) / others[..., None]  # (B, N, 3)
-    plane = torch.linalg.vector_norm(delta[..., [0, 2]], dim=-1)  # (B, N, N)
     column = (plane < 0.5) & pair  # includes the block itself
     column_height = column.sum(-1).to(world.dtype)  # (B, N)
     higher = (column & (delta[..., 1] > 0.5)).any(-1)  # (B, N): something on top

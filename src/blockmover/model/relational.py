@@ -22,16 +22,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from blockmover.constants import BLOCK_LENGTH
+from blockmover.features import pairwise_offsets
 
 RELATION_DIM = 8
 
 
 def pairwise_relations(world: torch.Tensor) -> torch.Tensor:
     """(B, N, 3) metres -> (B, N, N, RELATION_DIM): r_ij, in block lengths."""
-    blocks = world / BLOCK_LENGTH  # (B, N, 3)
-    delta = blocks[:, None, :, :] - blocks[:, :, None, :]  # (B, N, N, 3): b_j - b_i
-    plane = torch.linalg.vector_norm(delta[..., [0, 2]], dim=-1)  # (B, N, N)
+    delta, plane = pairwise_offsets(world)  # (B, N, N, 3), (B, N, N)
     column = (plane < 0.5).to(world.dtype)
     above = column * (delta[..., 1] - 1.0).abs().lt(0.5).to(world.dtype)
     below = column * (delta[..., 1] + 1.0).abs().lt(0.5).to(world.dtype)
@@ -46,7 +44,7 @@ def pairwise_relations(world: torch.Tensor) -> torch.Tensor:
             adjacent[..., None],
         ],
         dim=-1,
-    )[..., :RELATION_DIM]  # (B, N, N, 8)
+    )  # (B, N, N, RELATION_DIM)
 
 
 class RelationLayer(nn.Module):
