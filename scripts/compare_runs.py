@@ -1,12 +1,19 @@
 """Seed-paired comparison of two sets of runs on one split, with a bootstrap over moves.
 
     python scripts/compare_runs.py RUNS/full RUNS/best [--split dev] [--seeds 0-4]
+    python scripts/compare_runs.py KFOLD/full KFOLD/best --folds 4 [--seeds 0]
 
 `RUNS/full` names the runs `RUNS/full-0`, `RUNS/full-1`, ...; seed S of one set is paired with
 seed S of the other. For each instruction the difference B - A (correct or not; target distance)
 is averaged over the seeds, and its 95% interval comes from `metrics.bootstrap_moves`: the moves
-are resampled (2000 times, seed 0), the 9 instructions of a move together. This is the protocol of
-README "Beyond the paper". Scores are cached in each run folder (`tables.run_errors`).
+are resampled (2000 times, seed 0), the 9 instructions of a move together; a second interval
+resamples whole scenes (the moves of a world together), the honest one for a claim about new
+worlds. This is the protocol of README "Beyond the paper". Scores are cached in each run folder
+(`tables.run_errors`).
+
+With `--folds K` the runs are the scene-grouped k-fold inside train (`train.folds=K`), named
+`PREFIX-foldF-S`; each is scored on its held-out fold (`--split heldout`) and the folds are put
+together, so every train instruction is scored once per seed by a model that never saw its scene.
 """
 
 from __future__ import annotations
@@ -17,12 +24,25 @@ import json
 import numpy as np
 
 from blockmover.metrics import bootstrap_moves
-from blockmover.tables import mean_std, run_errors
+from blockmover.tables import Scored, mean_std, run_errors
 
 
 def seeds_of(text: str) -> list[int]:
     low, _, high = text.partition("-")
     return list(range(int(low), int(high or low) + 1))
+
+
+def concatenated(folds: list[Scored]) -> Scored:
+    """The k runs of one seed, each on its held-out fold, as one scoring of all of train."""
+    errors = {k: np.concatenate([f.errors[k] for f in folds]) for k in folds[0].errors}
+    moves = [m for f in folds for m in f.moves]
+    n = len(moves)
+    metrics = {
+        "source_acc": float(errors["source_correct"].mean()),
+        "target_mean": float(errors["target_error"].mean()),
+        "n": n,
+    }
+    return Scored(metrics, errors, moves)
 
 
 def main() -> None:
@@ -31,15 +51,28 @@ def main() -> None:
     parser.add_argument("b", help="the candidate runs' prefix, e.g. runs/best")
     parser.add_argument("--split", default="dev")
     parser.add_argument("--seeds", default="0-4", help="a range, e.g. 0-4")
+    parser.add_argument("--folds", type=int, default=0, help="k-fold runs PREFIX-foldF-S")
     args = parser.parse_args()
     seeds = seeds_of(args.seeds)
-    scored = {
-        side: [run_errors(f"{prefix}-{s}", args.split) for s in seeds]
-        for side, prefix in (("a", args.a), ("b", args.b))
-    }
+    if args.folds:
+        args.split = "heldout"
+        scored = {
+            side: [
+                concatenated(
+                    [run_errors(f"{prefix}-fold{f}-{s}", "heldout") for f in range(args.folds)]
+                )
+                for s in seeds
+            ]
+            for side, prefix in (("a", args.a), ("b", args.b))
+        }
+    else:
+        scored = {
+            side: [run_errors(f"{prefix}-{s}", args.split) for s in seeds]
+            for side, prefix in (("a", args.a), ("b", args.b))
+        }
     moves = scored["a"][0].moves
     assert all(r.moves == moves for side in scored.values() for r in side), "splits differ"
-    report: dict = {"split": args.split, "seeds": seeds}
+    report: dict = {"split": args.split, "seeds": seeds, "folds": args.folds}
     for side, prefix in (("a", args.a), ("b", args.b)):
         per_seed = [r.metrics for r in scored[side]]
         report[prefix] = {
@@ -56,10 +89,12 @@ def main() -> None:
         for key in ("source_correct", "target_error")
     }
     intervals = bootstrap_moves(difference, moves, resamples=2000)
+    by_scene = bootstrap_moves(difference, [scene for scene, _ in moves], resamples=2000)
     report["b_minus_a"] = {
-        "source_acc": [float(difference["source_correct"].mean()), intervals["source_acc"]],
-        "target_mean": [float(difference["target_error"].mean()), intervals["target_mean"]],
+        metric: [float(difference[key].mean()), intervals[metric]]
+        for metric, key in (("source_acc", "source_correct"), ("target_mean", "target_error"))
     }
+    report["b_minus_a_scene_interval"] = {m: by_scene[m] for m in ("source_acc", "target_mean")}
     print(json.dumps(report, indent=1))
 
 

@@ -46,7 +46,12 @@ DataDir = Annotated[
 Device = Annotated[
     str | None, typer.Option("--device", help="cpu or cuda (default: cuda if available)")
 ]
-Split = Annotated[str, typer.Option("--split", help="train, dev or test")]
+Split = Annotated[
+    str,
+    typer.Option(
+        "--split", help="train, dev or test; heldout: a k-fold run's held-out train scenes"
+    ),
+]
 RunDirs = Annotated[
     list[Path] | None,
     typer.Argument(
@@ -168,7 +173,12 @@ def train(
 @_user_errors
 def predict_command(
     run_dirs: RunDirs = None,
-    split: Annotated[str | None, typer.Option("--split", help="train, dev or test.")] = None,
+    split: Annotated[
+        str | None,
+        typer.Option(
+            "--split", help="train, dev or test (heldout: a k-fold run's held-out train scenes)."
+        ),
+    ] = None,
     output: Annotated[
         Path | None, typer.Option("--output", help="JSONL file to write (with --split).")
     ] = None,
@@ -538,7 +548,12 @@ def render(
     curves: Annotated[
         bool, typer.Option("--curves", help="Learning curves from the run's metrics log.")
     ] = False,
-    split: Annotated[str, typer.Option("--split", help="train, dev or test.")] = "test",
+    split: Annotated[
+        str,
+        typer.Option(
+            "--split", help="train, dev or test (heldout: a k-fold run's held-out train scenes)."
+        ),
+    ] = "test",
     index: Annotated[
         int | None, typer.Option("--index", help="Which example of the split.")
     ] = None,

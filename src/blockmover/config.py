@@ -204,6 +204,15 @@ class TrainConfig:
     # and templated instructions added per train world (probes.synthetic_examples).
     mirror: float = 0.0
     synthetic: int = 0
+    # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
+    # weights scored, selected and saved are the running mean of the end-of-epoch weights
+    # (stochastic weight averaging, Izmailov et al. 2018; `train.WeightAverage`).
+    average_from: int = 0
+    # Scene-grouped k-fold inside train (README "Beyond the paper"): with folds = K > 0, the
+    # train scenes of fold `fold` (`data.split_folds`) replace dev for scoring and selection,
+    # and the model trains on the other K - 1 folds. 0: the paper's train/dev split.
+    folds: int = 0
+    fold: int = 0
 
 
 @dataclass
@@ -275,6 +284,11 @@ RANGES: dict[str, Range] = {
     "train.local_noise": _NON_NEGATIVE,
     "train.global_noise": _NON_NEGATIVE,
     "train.threads": Range(0, 4096),  # 0: torch's default
+    "train.mirror": Range(0, 1),
+    "train.synthetic": Range(0, 1000),
+    "train.average_from": Range(0, 100_000),
+    "train.folds": Range(0, 28),  # the train split has 28 scenes
+    "train.fold": Range(0, 27),
 }
 """Dotted key -> the values it may take; every numeric setting has one, checked when a config
 loads (lists: each item, and the list must not be empty)."""
@@ -294,6 +308,11 @@ def check_ranges(cfg: Config, where: str | None = None) -> Config:
             if isinstance(item, bool) or not allowed.holds(item):
                 each = "each number" if isinstance(value, list) else "it"
                 raise ConfigError(f"{prefix}{key} cannot be {value!r}: {each} must be {allowed}")
+    if cfg.train.folds == 1 or (cfg.train.folds and cfg.train.fold >= cfg.train.folds):
+        raise ConfigError(
+            f"{prefix}train.fold {cfg.train.fold} of train.folds {cfg.train.folds}: give folds "
+            "0 (the paper's dev split) or 2 or more, and a fold from 0 to folds - 1"
+        )
     return cfg
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from blockmover.config import Config
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.download import data_file
 from blockmover.errors import DataError
@@ -33,6 +34,9 @@ __all__ = [
     "length_sorted_chunks",
     "load_split",
     "make_batch",
+    "selection_splits",
+    "split_examples",
+    "split_folds",
 ]
 
 SPLIT_FILES = {
@@ -101,6 +105,55 @@ def load_split(split: str, data_dir: str | Path | None = None) -> list[Example]:
 
 
 _TOKEN = re.compile(r"[a-z]+|\d+|[^\sa-z\d]")
+
+
+def split_folds(
+    examples: list[Example], folds: int, fold: int
+) -> tuple[list[Example], list[Example]]:
+    """(training part, held-out part) of a scene-grouped k-fold: the scenes, sorted by name, go
+    to folds in turn (scene i to fold i mod `folds`), and fold `fold` is held out. All moves and
+    instructions of a scene stay together, so the held-out scenes are new worlds, as dev's are.
+    Beyond the paper: the steadier second check of README "Beyond the paper"."""
+    scenes = sorted({ex.scene for ex in examples})
+    if not 2 <= folds <= len(scenes) or not 0 <= fold < folds:
+        raise DataError(
+            f"fold {fold} of {folds}: give 2 to {len(scenes)} folds, fold 0 to folds - 1"
+        )
+    held = {scene for i, scene in enumerate(scenes) if i % folds == fold}
+    return [ex for ex in examples if ex.scene not in held], [
+        ex for ex in examples if ex.scene in held
+    ]
+
+
+def selection_splits(
+    cfg: Config, data_dir: str | Path | None = None
+) -> tuple[list[Example], list[Example]]:
+    """(training examples, selection examples) of a run: train and dev, or with `train.folds`
+    = K the other folds of train and its fold `train.fold`. Test is never read."""
+    train_examples = load_split("train", data_dir)
+    if cfg.train.folds:
+        return split_folds(train_examples, cfg.train.folds, cfg.train.fold)
+    return train_examples, load_split("dev", data_dir)
+
+
+HELDOUT = "heldout"
+"""The split name of a k-fold run's held-out train scenes (`evaluate RUN --split heldout`)."""
+
+
+def split_examples(
+    split: str, configs: list[Config], data_dir: str | Path | None = None
+) -> list[Example]:
+    """The examples of `split` for runs of these configs: a data split, or `heldout`, the fold
+    the k-fold runs (all of one fold) were selected on."""
+    if split != HELDOUT:
+        return load_split(split, data_dir)
+    folds = {(c.train.folds, c.train.fold) for c in configs}
+    if len(folds) != 1 or not configs[0].train.folds:
+        raise DataError(
+            "--split heldout scores a k-fold run (train.folds > 0) on its held-out train scenes; "
+            "give runs of one fold, or use --split train, dev or test"
+        )
+    return selection_splits(configs[0], data_dir)[1]
 
 
 def tokenize(text: str) -> list[str]:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from blockmover.data import Batch, Example, load_split, make_batch
+from blockmover.data import Batch, Example, make_batch, split_examples
 from blockmover.features import gold_references
 from blockmover.metrics import example_errors, summarize
 from blockmover.predict import (
@@ -56,7 +56,7 @@ def evaluate_members(
 
     `combine` is how an ensemble joins its members' targets (`predict.predict`).
     """
-    examples = load_split(split, data_dir)
+    examples = split_examples(split, [m.config for m in members], data_dir)
     batch = make_batch(examples, members[0].vocab)
     prediction = predict(members, batch, combine=combine)
     errors = example_errors(

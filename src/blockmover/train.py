@@ -59,9 +59,9 @@ from blockmover.data import (
     Batch,
     Vocab,
     length_sorted_chunks,
-    load_split,
     make_batch,
     mirror_table,
+    selection_splits,
 )
 from blockmover.download import DATA_FILES
 from blockmover.errors import RunError, TrainingError
@@ -72,7 +72,29 @@ from blockmover.model import ModelFamily, build_model
 from blockmover.model.output import outputs_of
 from blockmover.probes import synthetic_examples
 
-__all__ = ["SELECTION", "TrainingError", "add_noise", "score_split", "selection_score", "train"]
+__all__ = [
+    "SELECTION",
+    "TrainingError",
+    "WeightAverage",
+    "add_noise",
+    "score_split",
+    "selection_score",
+    "train",
+]
+
+
+class WeightAverage(torch.optim.swa_utils.AveragedModel):
+    """The running mean of the model's end-of-epoch weights from epoch `train.average_from` on
+    (stochastic weight averaging, Izmailov et al. 2018, with Adam's constant rate; beyond the
+    paper). `module` is the averaged model, scored, selected and saved in the model's place.
+    The models hold no batch statistics (layer norm only), so nothing needs recomputing."""
+
+    def __init__(self, model: ModelFamily) -> None:
+        super().__init__(model)
+
+    def holds(self, epoch: int, cfg: TrainConfig) -> bool:
+        """Whether the weights scored after (0-based) `epoch` are the average."""
+        return cfg.average_from > 0 and epoch + 1 >= cfg.average_from
 
 
 def add_noise(
@@ -246,7 +268,7 @@ def _train(
     resume = _resume_point(cfg, out_dir)
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
-    train_examples, dev_examples = load_split("train", data_dir), load_split("dev", data_dir)
+    train_examples, dev_examples = selection_splits(cfg, data_dir)
     if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in train worlds
         train_examples = train_examples + synthetic_examples(train_examples, cfg.train.synthetic)
     vocab = Vocab.build([ex.instruction for ex in train_examples])
@@ -261,8 +283,9 @@ def _train(
     criterion = Criterion(cfg.loss, model.sentence_dim).to(device)
     params = list(model.parameters()) + list(criterion.parameters())
     optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    average = WeightAverage(model) if cfg.train.average_from else None
     if resume.start_epoch > 0:
-        _restore(out_dir / STATE, model, criterion, optimizer, generator)
+        _restore(out_dir / STATE, model, criterion, optimizer, generator, average)
     metrics_log = read_metrics(out_dir)[: resume.start_epoch]
     # Written only once the folder is known to be usable: a resume that fails leaves it as it was.
     _write_run_files(cfg, out_dir, vocab, device, fresh=resume.start_epoch == 0)
@@ -285,8 +308,15 @@ def _train(
             losses = _train_epoch(
                 model, criterion, optimizer, train_batch, cfg, stage, generator, device, mirror_ids
             )
-            dev = score_split(model, criterion, dev_batch, cfg, stage)
-            eligible = stage == schedule[-1]  # a sampling model is chosen among sampling epochs
+            scored = model
+            if average is not None and average.holds(epoch, cfg.train):
+                average.update_parameters(model)
+                scored = average.module
+            dev = score_split(scored, criterion, dev_batch, cfg, stage)
+            # A sampling model is chosen among sampling epochs, an averaged one among averages.
+            eligible = stage == schedule[-1] and (
+                average is None or average.holds(epoch, cfg.train)
+            )
             score = selection_score(dev, cfg.train.selection)
             is_best = eligible and score < resume.best_score
             if is_best:
@@ -302,9 +332,9 @@ def _train(
             }
             metrics_log.append(row)
             write_metrics(out_dir, metrics_log)
-            save_weights(out_dir / LAST, model, {**meta, "epoch": epoch})
+            save_weights(out_dir / LAST, scored, {**meta, "epoch": epoch})
             if is_best:
-                save_weights(out_dir / BEST, model, {**meta, "epoch": epoch})
+                save_weights(out_dir / BEST, scored, {**meta, "epoch": epoch})
             save_state(
                 out_dir / STATE,
                 {
@@ -316,6 +346,7 @@ def _train(
                     "optimizer": optimizer.state_dict(),
                     "torch_rng": torch.get_rng_state(),
                     "generator": generator.get_state(),
+                    **({"average": average.state_dict()} if average is not None else {}),
                 },
             )
             if on_epoch:
@@ -464,10 +495,13 @@ def _restore(
     criterion: Criterion,
     optimizer: torch.optim.Optimizer,
     generator: torch.Generator,
+    average: WeightAverage | None = None,
 ) -> None:
     """Load the resume state into the objects of a run, or CheckpointError naming the file."""
     state = load_state(path)
     try:
+        if average is not None:
+            average.load_state_dict(state["average"])
         model.load_state_dict(state["model"])
         criterion.load_state_dict(state["criterion"])
         optimizer.load_state_dict(state["optimizer"])
