@@ -23,6 +23,8 @@ import json
 
 import numpy as np
 
+from blockmover.data import Vocab, load_split, make_batch, split_folds
+from blockmover.features import gold_references
 from blockmover.metrics import bootstrap_moves
 from blockmover.tables import Scored, mean_std, run_errors
 
@@ -43,6 +45,19 @@ def concatenated(folds: list[Scored]) -> Scored:
         "n": n,
     }
     return Scored(metrics, errors, moves)
+
+
+def touches_a_block(split: str, folds: int) -> np.ndarray:
+    """(E,) whether each instruction's target touches a block (it has a gold reference,
+    `features.gold_references`), in the order the runs are scored in."""
+    train = load_split("train")
+    parts = (
+        [split_folds(train, folds, f)[1] for f in range(folds)] if folds else [load_split(split)]
+    )
+    examples = [ex for part in parts for ex in part]
+    batch = make_batch(examples, Vocab([]))
+    gold = gold_references(batch.world, batch.target, batch.source, batch.block_mask)  # (E, N)
+    return gold.any(-1).numpy()
 
 
 def main() -> None:
@@ -95,6 +110,15 @@ def main() -> None:
         for metric, key in (("source_acc", "source_correct"), ("target_mean", "target_error"))
     }
     report["b_minus_a_scene_interval"] = {m: by_scene[m] for m in ("source_acc", "target_mean")}
+    touches = touches_a_block(args.split, args.folds)
+    report["target_mean_by_reference"] = {
+        prefix: {
+            "touches_a_block": float(np.mean([r.errors["target_error"][touches] for r in side])),
+            "touches_none": float(np.mean([r.errors["target_error"][~touches] for r in side])),
+            "share_touching": float(touches.mean()),
+        }
+        for prefix, side in zip((args.a, args.b), scored.values(), strict=True)
+    }
     print(json.dumps(report, indent=1))
 
 
