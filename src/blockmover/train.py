@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from rich.markup import escape
@@ -90,7 +90,16 @@ class WeightAverage(torch.optim.swa_utils.AveragedModel):
     The models hold no batch statistics (layer norm only), so nothing needs recomputing."""
 
     def __init__(self, model: ModelFamily) -> None:
-        super().__init__(model)
+        super().__init__(cast(torch.nn.Module, model))
+
+    def add(self, model: ModelFamily) -> None:
+        """Fold the model's current weights into the mean."""
+        self.update_parameters(cast(torch.nn.Module, model))
+
+    @property
+    def averaged(self) -> ModelFamily:
+        """The model holding the mean weights."""
+        return cast(ModelFamily, self.module)
 
     def holds(self, epoch: int, cfg: TrainConfig) -> bool:
         """Whether the weights scored after (0-based) `epoch` are the average."""
@@ -310,8 +319,8 @@ def _train(
             )
             scored = model
             if average is not None and average.holds(epoch, cfg.train):
-                average.update_parameters(model)
-                scored = average.module
+                average.add(model)
+                scored = average.averaged
             dev = score_split(scored, criterion, dev_batch, cfg, stage)
             # A sampling model is chosen among sampling epochs, an averaged one among averages.
             eligible = stage == schedule[-1] and (
