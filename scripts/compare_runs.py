@@ -25,7 +25,7 @@ import numpy as np
 
 from blockmover.data import Vocab, load_split, make_batch, split_folds
 from blockmover.features import gold_references
-from blockmover.metrics import bootstrap_moves
+from blockmover.metrics import bootstrap_moves, summarize
 from blockmover.tables import Scored, mean_std, run_errors
 
 
@@ -38,13 +38,7 @@ def concatenated(folds: list[Scored]) -> Scored:
     """The k runs of one seed, each on its held-out fold, as one scoring of all of train."""
     errors = {k: np.concatenate([f.errors[k] for f in folds]) for k in folds[0].errors}
     moves = [m for f in folds for m in f.moves]
-    n = len(moves)
-    metrics = {
-        "source_acc": float(errors["source_correct"].mean()),
-        "target_mean": float(errors["target_error"].mean()),
-        "n": n,
-    }
-    return Scored(metrics, errors, moves)
+    return Scored(summarize(errors), errors, moves)
 
 
 def touches_a_block(split: str, folds: int) -> np.ndarray:

@@ -46,12 +46,8 @@ DataDir = Annotated[
 Device = Annotated[
     str | None, typer.Option("--device", help="cpu or cuda (default: cuda if available)")
 ]
-Split = Annotated[
-    str,
-    typer.Option(
-        "--split", help="train, dev or test; heldout: a k-fold run's held-out train scenes"
-    ),
-]
+SPLIT_HELP = "train, dev or test (heldout: a k-fold run's held-out train scenes)."
+Split = Annotated[str, typer.Option("--split", help=SPLIT_HELP)]
 RunDirs = Annotated[
     list[Path] | None,
     typer.Argument(
@@ -173,12 +169,7 @@ def train(
 @_user_errors
 def predict_command(
     run_dirs: RunDirs = None,
-    split: Annotated[
-        str | None,
-        typer.Option(
-            "--split", help="train, dev or test (heldout: a k-fold run's held-out train scenes)."
-        ),
-    ] = None,
+    split: Annotated[str | None, typer.Option("--split", help=SPLIT_HELP)] = None,
     output: Annotated[
         Path | None, typer.Option("--output", help="JSONL file to write (with --split).")
     ] = None,
@@ -548,12 +539,7 @@ def render(
     curves: Annotated[
         bool, typer.Option("--curves", help="Learning curves from the run's metrics log.")
     ] = False,
-    split: Annotated[
-        str,
-        typer.Option(
-            "--split", help="train, dev or test (heldout: a k-fold run's held-out train scenes)."
-        ),
-    ] = "test",
+    split: Split = "test",
     index: Annotated[
         int | None, typer.Option("--index", help="Which example of the split.")
     ] = None,

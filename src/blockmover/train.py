@@ -89,8 +89,9 @@ class WeightAverage(torch.optim.swa_utils.AveragedModel):
     paper). `module` is the averaged model, scored, selected and saved in the model's place.
     The models hold no batch statistics (layer norm only), so nothing needs recomputing."""
 
-    def __init__(self, model: ModelFamily) -> None:
+    def __init__(self, model: ModelFamily, average_from: int) -> None:
         super().__init__(cast(torch.nn.Module, model))
+        self.average_from = average_from
 
     def add(self, model: ModelFamily) -> None:
         """Fold the model's current weights into the mean."""
@@ -101,9 +102,9 @@ class WeightAverage(torch.optim.swa_utils.AveragedModel):
         """The model holding the mean weights."""
         return cast(ModelFamily, self.module)
 
-    def holds(self, epoch: int, cfg: TrainConfig) -> bool:
+    def holds(self, epoch: int) -> bool:
         """Whether the weights scored after (0-based) `epoch` are the average."""
-        return cfg.average_from > 0 and epoch + 1 >= cfg.average_from
+        return epoch + 1 >= self.average_from
 
 
 def add_noise(
@@ -292,7 +293,7 @@ def _train(
     criterion = Criterion(cfg.loss, model.sentence_dim).to(device)
     params = list(model.parameters()) + list(criterion.parameters())
     optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
-    average = WeightAverage(model) if cfg.train.average_from else None
+    average = WeightAverage(model, cfg.train.average_from) if cfg.train.average_from else None
     if resume.start_epoch > 0:
         _restore(out_dir / STATE, model, criterion, optimizer, generator, average)
     metrics_log = read_metrics(out_dir)[: resume.start_epoch]
@@ -318,14 +319,12 @@ def _train(
                 model, criterion, optimizer, train_batch, cfg, stage, generator, device, mirror_ids
             )
             scored = model
-            if average is not None and average.holds(epoch, cfg.train):
+            if average is not None and average.holds(epoch):
                 average.add(model)
                 scored = average.averaged
             dev = score_split(scored, criterion, dev_batch, cfg, stage)
             # A sampling model is chosen among sampling epochs, an averaged one among averages.
-            eligible = stage == schedule[-1] and (
-                average is None or average.holds(epoch, cfg.train)
-            )
+            eligible = stage == schedule[-1] and (average is None or scored is not model)
             score = selection_score(dev, cfg.train.selection)
             is_best = eligible and score < resume.best_score
             if is_best:
