@@ -28,12 +28,11 @@ def test_towers_share_nothing_and_only_the_rnn_clips():
     assert isinstance(ffn, BiskBaseline) and isinstance(rnn, BiskBaseline)
     source = {id(p) for p in rnn.source_tower.parameters()}
     assert source.isdisjoint(id(p) for p in rnn.target_tower.parameters())
-    assert ffn.clipped_parameters() == []
-    lstm = [
-        *rnn.source_tower.encoder.lstm.parameters(),
-        *rnn.target_tower.encoder.lstm.parameters(),
-    ]
-    assert {id(p) for p in rnn.clipped_parameters()} == {id(p) for p in lstm}
+    assert ffn.clip_groups() == [[], []]
+    towers = [rnn.source_tower, rnn.target_tower]
+    lstms = [[id(p) for p in tower.encoder.lstm.parameters()] for tower in towers]
+    assert [[id(p) for p in group] for group in rnn.clip_groups()] == lstms  # a group per tower
+    assert rnn.parts() == {"source": rnn.source_tower, "target": rnn.target_tower}
 
 
 def test_source_is_the_nearest_real_block():

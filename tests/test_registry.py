@@ -13,12 +13,16 @@ from toys import forward, tiny_config, toy_batch
 from blockmover.config import (
     CHOICES,
     Attention,
+    ClipScope,
     ConfigError,
     Features,
+    LastHiddenContext,
     ModelKind,
+    PartSelection,
     Selection,
     SourceLoss,
     TargetLoss,
+    TargetReadout,
     config_from_dict,
     config_to_dict,
     load_config,
@@ -29,9 +33,9 @@ from blockmover.data import collate
 from blockmover.features import FEATURE_SETS, gold_references
 from blockmover.losses import SOURCE_LOSSES, Criterion, Stage
 from blockmover.model import MODELS, build_model
-from blockmover.model.attention import ATTENTION
-from blockmover.model.output import TARGET_PREDICTIONS
-from blockmover.train import SELECTION
+from blockmover.model.attention import ATTENTION, LAST_HIDDEN_CONTEXTS
+from blockmover.model.output import LOSS_READOUTS, TARGET_READOUTS
+from blockmover.train import CLIP_SCOPES, PART_SELECTION, SELECTION
 
 CONFIGS = sorted(shipped_configs())
 
@@ -41,12 +45,17 @@ def test_every_choice_has_its_registry_entry():
         ModelKind: MODELS,
         Attention: ATTENTION,
         Features: FEATURE_SETS,
-        TargetLoss: TARGET_PREDICTIONS,
+        TargetLoss: LOSS_READOUTS,
         SourceLoss: SOURCE_LOSSES,
         Selection: SELECTION,
+        LastHiddenContext: LAST_HIDDEN_CONTEXTS,
+        ClipScope: CLIP_SCOPES,
+        PartSelection: PART_SELECTION,
     }
     for kind, registry in registries.items():
         assert set(registry) == set(kind), kind.__name__
+    # `auto` is no read-out of its own: it names each loss's (LOSS_READOUTS).
+    assert set(TARGET_READOUTS) | {TargetReadout.AUTO} == set(TargetReadout)
 
 
 @pytest.mark.parametrize("key", sorted(CHOICES))

@@ -158,7 +158,15 @@ def train(
 
     rows = read_metrics(run)
     best = min((r for r in rows if r["best"]), key=lambda r: r["selection"], default=None)
-    if best:
+    if rows and "best_parts" in rows[-1]:  # train.part_selection: separate
+        epochs = rows[-1]["best_parts"]
+        source, target = rows[epochs["source"]], rows[epochs["target"]]
+        err.print(
+            f"best epochs: source {epochs['source']} (dev source acc "
+            f"{source['dev_source_acc']:.3f}), target {epochs['target']} (target mean "
+            f"{target['dev_target_mean']:.2f} blocks) -> {escape(str(run))}"
+        )
+    elif best:
         err.print(
             f"best epoch {best['epoch']}: dev source acc {best['dev_source_acc']:.3f}, "
             f"target mean {best['dev_target_mean']:.2f} blocks -> {escape(str(run))}"

@@ -31,16 +31,20 @@ from blockmover.errors import ConfigError
 __all__ = [
     "Attention",
     "Choice",
+    "ClipScope",
     "Config",
     "ConfigError",
     "Features",
     "GlobalNoise",
+    "LastHiddenContext",
     "LossConfig",
     "ModelConfig",
     "ModelKind",
+    "PartSelection",
     "Selection",
     "SourceLoss",
     "TargetLoss",
+    "TargetReadout",
     "TrainConfig",
     "config_from_dict",
     "check_ranges",
@@ -112,6 +116,43 @@ class TargetLoss(Choice):
     SAMPLING = "sampling"
 
 
+class TargetReadout(Choice):
+    """`loss.readout`: how a trained model's target prediction is read (section "Inference:
+    Sampling vs Expectation"; `model.output.TARGET_READOUTS`). The paper reads an expectation
+    model as t_E and says the sampling model "allows us to output an interpretable single block
+    as the target reference block"; which read-out its sampling numbers use it leaves open."""
+
+    AUTO = "auto"  # the loss's own: expectation -> t_E, sampling -> r* + mu_o
+    EXPECTATION = "expectation"  # t_E = E[R] + mu_o
+    MOST_PROBABLE = "most-probable"  # r* + mu_o, r* the most probable reference block
+
+
+class LastHiddenContext(Choice):
+    """`model.last_hidden_context`: what the last-hidden module's roles read of h_m (section
+    "Bilinear Attention Modules (1)"; `model.attention.LastHiddenAttention`)."""
+
+    TANH = "tanh"  # ours: each role reads tanh(W_role h_m + b_role)
+    PAPER = "paper"  # as written: the source c_i^T W_A h_m; the reference c_i^T W_A (W_R h_m + b_R)
+    # with its own linear context; the offset MLP reads h_m
+
+
+class ClipScope(Choice):
+    """`train.clip_scope`: which gradients one norm clip spans (`ModelFamily.clip_groups`)."""
+
+    JOINT = "joint"  # one norm over every clipped parameter of the run
+    PER_MODEL = "per-model"  # each separately trained model (non-joint's two, a Bisk baseline's
+    # two towers) clips its own LSTM, as two separate runs would
+
+
+class PartSelection(Choice):
+    """`train.part_selection`: one epoch for the whole model, or, for a model made of a source
+    model and a target model (non-joint, the Bisk baselines), each part's own best epoch
+    (`train.PART_SELECTION`)."""
+
+    JOINT = "joint"
+    SEPARATE = "separate"
+
+
 class SourceLoss(Choice):
     """`loss.source` (`losses.SOURCE_LOSSES`)."""
 
@@ -166,6 +207,8 @@ class ModelConfig:
         False  # P(R = b_i) weighed by 1 - P(S = b_i): the reference is another block
     )
     block_offset: bool = False  # the offset MLP also reads each candidate reference block
+    # last-hidden only (README "Deviations and choices"; issue 13 compares the two):
+    last_hidden_context: LastHiddenContext = LastHiddenContext.TANH
 
 
 @dataclass
@@ -184,6 +227,7 @@ class LossConfig:
     # Beyond the paper: weight of -log P(R in gold references), a gold reference being a block
     # the target touches (losses.gold_references); 0 leaves R latent, as in the paper.
     reference_weight: float = 0.0
+    readout: TargetReadout = TargetReadout.AUTO  # how the target is read (open in the paper)
 
 
 @dataclass
@@ -195,10 +239,15 @@ class TrainConfig:
     lr: float = 1e-3  # paper
     weight_decay: float = 1e-6  # ours (paper: "weight decay for all trainable variables")
     clip_norm: float = 5.0  # ours (paper: clipping on the LSTM parameters)
+    clip_scope: ClipScope = ClipScope.JOINT  # ours: what one clip spans in a two-model family
     local_noise: float = 0.1  # paper: block lengths, 2D (x, z), each block independently
     global_noise: float = 1.0  # paper: block lengths, 2D (x, z) shift
     global_noise_on: GlobalNoise = GlobalNoise.TARGET
     selection: Selection = Selection.COMBINED
+    part_selection: PartSelection = PartSelection.JOINT  # two-model families: epoch per part?
+    # Words seen fewer times than this in train read as the unknown word, so its embedding is
+    # trained (ours; 1 keeps every train word and leaves the unknown embedding untrained).
+    vocab_min_count: int = 1
     threads: int = 0  # 0: torch's default (all cores)
     # Beyond the paper: probability of the left/right mirror augmentation (train.mirror_batch),
     # and templated instructions added per train world (probes.synthetic_examples).
@@ -283,6 +332,7 @@ RANGES: dict[str, Range] = {
     "train.clip_norm": _POSITIVE,
     "train.local_noise": _NON_NEGATIVE,
     "train.global_noise": _NON_NEGATIVE,
+    "train.vocab_min_count": Range(1, 1000),
     "train.threads": Range(0, 4096),  # 0: torch's default
     "train.mirror": Range(0, 1),
     "train.synthetic": Range(0, 1000),

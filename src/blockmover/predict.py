@@ -26,7 +26,7 @@ from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Batch, Vocab, length_sorted_chunks
 from blockmover.errors import InputError, RunError
 from blockmover.model import ModelFamily, build_model
-from blockmover.model.output import outputs_of, predicted_target
+from blockmover.model.output import outputs_of, predicted_target, readout_of
 
 __all__ = [
     "COMBINES",
@@ -156,7 +156,7 @@ def run_model(member: TrainedModel, batch: Batch) -> dict[str, torch.Tensor]:
     """One member's outputs on a batch already on the right device (inference mode: no
     autograd bookkeeping at all, the same arithmetic as no_grad)."""
     out = member.model(batch.words, batch.lengths, batch.world, batch.block_mask)
-    return outputs_of(out, member.config.loss.target)
+    return outputs_of(out, readout_of(member.config.loss))
 
 
 def _per_block(weights: torch.Tensor, chosen: torch.Tensor) -> np.ndarray:

@@ -28,6 +28,7 @@ from typing import Any, cast
 import torch
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from torch import nn
 
 import blockmover
 from blockmover.checkpoint import (
@@ -37,6 +38,7 @@ from blockmover.checkpoint import (
     STATE,
     damaged_state,
     load_state,
+    load_weights,
     lock_run_folder,
     read_metrics,
     save_state,
@@ -45,8 +47,10 @@ from blockmover.checkpoint import (
     write_text,
 )
 from blockmover.config import (
+    ClipScope,
     Config,
     GlobalNoise,
+    PartSelection,
     Selection,
     TrainConfig,
     config_from_dict,
@@ -69,14 +73,19 @@ from blockmover.features import gold_references
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.metrics import compute_metrics
 from blockmover.model import ModelFamily, build_model
-from blockmover.model.output import outputs_of
+from blockmover.model.output import outputs_of, readout_of
 from blockmover.probes import synthetic_examples
 
 __all__ = [
+    "CLIP_SCOPES",
+    "PART_SCORES",
+    "PART_SELECTION",
     "SELECTION",
+    "PartChoice",
     "TrainingError",
     "WeightAverage",
     "add_noise",
+    "clip_gradients",
     "score_split",
     "selection_score",
     "train",
@@ -138,12 +147,100 @@ def selection_score(metrics: dict[str, float], selection: Selection | str) -> fl
     return SELECTION[Selection(selection)](metrics)
 
 
+CLIP_SCOPES: dict[ClipScope, Callable[[list[list[nn.Parameter]]], list[list[nn.Parameter]]]] = {
+    ClipScope.JOINT: lambda groups: [[p for group in groups for p in group]],
+    ClipScope.PER_MODEL: lambda groups: groups,
+}
+"""`train.clip_scope` -> the parameter groups that each get one norm clip, from the model's
+`clip_groups` (one per separately trained model)."""
+
+
+def clip_gradients(model: ModelFamily, cfg: TrainConfig) -> None:
+    """Clip the gradient norm of each group `cfg.clip_scope` makes to `cfg.clip_norm`."""
+    for group in CLIP_SCOPES[ClipScope(cfg.clip_scope)](model.clip_groups()):
+        if group:  # the FFN baseline clips nothing
+            torch.nn.utils.clip_grad_norm_(group, cfg.clip_norm)
+
+
+PART_SELECTION: dict[PartSelection, Callable[[ModelFamily], dict[str, nn.Module]]] = {
+    PartSelection.JOINT: lambda model: {},
+    PartSelection.SEPARATE: lambda model: model.parts(),
+}
+"""`train.part_selection` -> the parts of a model whose epochs are chosen each on its own (none:
+one epoch for the whole model)."""
+
+PART_SCORES: dict[str, Callable[[dict[str, float], Selection], float]] = {
+    "source": lambda m, sel: m["loss_source"] if sel == Selection.DEV_LOSS else -m["source_acc"],
+    "target": lambda m, sel: m["loss_target"] if sel == Selection.DEV_LOSS else m["target_mean"],
+}
+"""A part -> its own dev score (lower is better) under `train.selection`: a part's own term of
+the dev loss for `dev_loss` (the Bisk baselines, whose towers the original selected as separate
+runs), else its own metric (the source model by source accuracy, the target model by target
+mean: the two rows "Non-Joint Training for Source / for Target" of Table 1)."""
+
+
+class PartChoice:
+    """The best epoch of each part of a two-model family, and the weights made of each part's
+    best epoch (`train.part_selection: separate`; ours, issue 13). A part's tensors are the
+    state-dict entries under its attribute name (`source_model.`, `target_tower.`, ...); the
+    parts hold every tensor of the model."""
+
+    def __init__(self, model: ModelFamily, parts: dict[str, nn.Module]) -> None:
+        names = {id(module): name for name, module in cast(nn.Module, model).named_children()}
+        self.prefixes = {part: f"{names[id(module)]}." for part, module in parts.items()}
+        keys = list(model.state_dict())
+        loose = [k for k in keys if not any(k.startswith(p) for p in self.prefixes.values())]
+        if loose:
+            raise ValueError(f"tensors outside every part: {', '.join(loose[:5])}")
+        self.scores: dict[str, float] = {part: math.inf for part in parts}
+        self.epochs: dict[str, int] = {part: -1 for part in parts}
+        self.weights: dict[str, torch.Tensor] = {}
+
+    def update(
+        self, model: ModelFamily, epoch: int, dev: dict[str, float], selection: Selection
+    ) -> list[str]:
+        """Take the parts whose score improved at `epoch` from `model`; returns their names."""
+        improved = []
+        for part in self.prefixes:
+            score = PART_SCORES[part](dev, selection)
+            if score < self.scores[part]:
+                self.scores[part], self.epochs[part] = score, epoch
+                improved.append(part)
+        if improved:
+            current = model.state_dict()
+            prefixes = tuple(self.prefixes[part] for part in improved)
+            for key, value in current.items():
+                if key.startswith(prefixes):
+                    self.weights[key] = value.detach().clone()
+        return improved
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The composed weights, in the model's own key order (what `save_weights` writes)."""
+        return self.weights
+
+    def resume_state(self) -> dict[str, Any]:
+        return {"scores": dict(self.scores), "epochs": dict(self.epochs)}
+
+    def restore(self, state: dict[str, Any], best_file: Path) -> None:
+        """Resume: the scores and epochs from the resume state, the weights from `best.safetensors`."""
+        self.scores = {part: float(state["scores"][part]) for part in self.prefixes}
+        self.epochs = {part: int(state["epochs"][part]) for part in self.prefixes}
+        if best_file.exists():
+            self.weights = load_weights(best_file)[0]
+
+
 @torch.inference_mode()
 def score_split(
-    model: ModelFamily, criterion: Criterion, batch: Batch, cfg: Config, stage: Stage
+    model: ModelFamily,
+    criterion: Criterion,
+    batch: Batch,
+    cfg: Config,
+    stage: Stage,
+    part_losses: bool = False,
 ) -> dict[str, float]:
     """The paper's five metrics of one model on a whole split, and `loss`, the criterion's
-    `total` there (eval mode, no noise: the training objective), from one pass of the model.
+    `total` there (eval mode, no noise: the training objective), from one pass of the model;
+    with `part_losses` also `loss_source` and `loss_target`, its source and target terms.
 
     The pass runs in the length-sorted chunks `predict` uses, so the metrics are exactly what
     `predict` and `evaluate` give for the model; `loss` is the chunks' totals weighted by their
@@ -156,13 +253,17 @@ def score_split(
     generator = torch.Generator(device=batch.words.device).manual_seed(cfg.seed)
     chunks = length_sorted_chunks(batch.lengths)
     sources, targets, loss = [], [], 0.0
+    parts = {"loss_source": 0.0, "loss_target": 0.0}
     for rows in chunks:
         sub = batch.index(rows)
         out = model(sub.words, sub.lengths, sub.world, sub.block_mask)
         gold = _gold(sub, cfg)
         losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator, gold)
         loss += losses["total"].item() * len(rows)
-        predicted = outputs_of(out, cfg.loss.target)
+        if part_losses:
+            parts["loss_source"] += losses["source"].item() * len(rows)
+            parts["loss_target"] += losses["target"].item() * len(rows)
+        predicted = outputs_of(out, readout_of(cfg.loss))
         sources.append(predicted["source_probs"].argmax(-1))  # (C,)
         targets.append(predicted["target"])  # (C, 3) block lengths
     unsort = torch.argsort(torch.cat(chunks))
@@ -173,7 +274,8 @@ def score_split(
         batch.target.cpu().numpy(),
         torch.cat(targets)[unsort].cpu().numpy() * BLOCK_LENGTH,
     )
-    return {**metrics, "loss": loss / len(batch)}
+    extra = {k: v / len(batch) for k, v in parts.items()} if part_losses else {}
+    return {**metrics, "loss": loss / len(batch), **extra}
 
 
 def provenance(cfg: Config, device: torch.device) -> dict[str, Any]:
@@ -281,7 +383,7 @@ def _train(
     train_examples, dev_examples = selection_splits(cfg, data_dir)
     if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in train worlds
         train_examples = train_examples + synthetic_examples(train_examples, cfg.train.synthetic)
-    vocab = Vocab.build([ex.instruction for ex in train_examples])
+    vocab = Vocab.build([ex.instruction for ex in train_examples], cfg.train.vocab_min_count)
     train_batch = make_batch(train_examples, vocab)
     mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
     dev_batch = make_batch(dev_examples, vocab).to(device)
@@ -294,8 +396,10 @@ def _train(
     params = list(model.parameters()) + list(criterion.parameters())
     optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     average = WeightAverage(model, cfg.train.average_from) if cfg.train.average_from else None
+    parts = PART_SELECTION[PartSelection(cfg.train.part_selection)](model)
+    choice = PartChoice(model, parts) if parts else None
     if resume.start_epoch > 0:
-        _restore(out_dir / STATE, model, criterion, optimizer, generator, average)
+        _restore(out_dir, model, criterion, optimizer, generator, average, choice)
     metrics_log = read_metrics(out_dir)[: resume.start_epoch]
     # Written only once the folder is known to be usable: a resume that fails leaves it as it was.
     _write_run_files(cfg, out_dir, vocab, device, fresh=resume.start_epoch == 0)
@@ -322,13 +426,18 @@ def _train(
             if average is not None and average.holds(epoch):
                 average.add(model)
                 scored = average.averaged
-            dev = score_split(scored, criterion, dev_batch, cfg, stage)
+            dev = score_split(scored, criterion, dev_batch, cfg, stage, choice is not None)
             # A sampling model is chosen among sampling epochs, an averaged one among averages.
             eligible = stage == schedule[-1] and (average is None or scored is not model)
             score = selection_score(dev, cfg.train.selection)
-            is_best = eligible and score < resume.best_score
-            if is_best:
-                resume.best_score, resume.best_epoch = score, epoch
+            if choice is None:
+                is_best = eligible and score < resume.best_score
+                if is_best:
+                    resume.best_score, resume.best_epoch = score, epoch
+            else:  # each part's own best epoch; `best` holds the parts of those epochs
+                is_best = eligible and bool(choice.update(scored, epoch, dev, cfg.train.selection))
+                if is_best:
+                    resume.best_epoch = epoch
             row = {
                 "epoch": epoch,
                 "stage": stage.name,
@@ -336,13 +445,17 @@ def _train(
                 **{f"dev_{k}": v for k, v in dev.items()},
                 "selection": score,
                 "best": is_best,
+                **({"best_parts": dict(choice.epochs)} if choice is not None else {}),
                 "seconds": round(time.perf_counter() - began, 3),
             }
             metrics_log.append(row)
             write_metrics(out_dir, metrics_log)
             save_weights(out_dir / LAST, scored, {**meta, "epoch": epoch})
-            if is_best:
+            if is_best and choice is None:
                 save_weights(out_dir / BEST, scored, {**meta, "epoch": epoch})
+            elif is_best and choice is not None:
+                part_meta = {**meta, "epoch": epoch, "part_epochs": dict(choice.epochs)}
+                save_weights(out_dir / BEST, choice, part_meta)
             save_state(
                 out_dir / STATE,
                 {
@@ -355,6 +468,7 @@ def _train(
                     "torch_rng": torch.get_rng_state(),
                     "generator": generator.get_state(),
                     **({"average": average.state_dict()} if average is not None else {}),
+                    **({"parts": choice.resume_state()} if choice is not None else {}),
                 },
             )
             if on_epoch:
@@ -453,7 +567,7 @@ def _train_epoch(
             )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.clipped_parameters(), cfg.train.clip_norm)
+        clip_gradients(model, cfg.train)
         optimizer.step()
         reported = [loss.detach(), losses["source"].detach(), losses["target_distance"]]
         totals += torch.stack(reported).cpu() * len(rows)
@@ -498,18 +612,22 @@ def _resume_point(cfg: Config, out_dir: Path) -> Resume:
 
 
 def _restore(
-    path: Path,
+    out_dir: Path,
     model: ModelFamily,
     criterion: Criterion,
     optimizer: torch.optim.Optimizer,
     generator: torch.Generator,
     average: WeightAverage | None = None,
+    choice: PartChoice | None = None,
 ) -> None:
     """Load the resume state into the objects of a run, or CheckpointError naming the file."""
+    path = out_dir / STATE
     state = load_state(path)
     try:
         if average is not None:
             average.load_state_dict(state["average"])
+        if choice is not None:
+            choice.restore(state["parts"], out_dir / BEST)
         model.load_state_dict(state["model"])
         criterion.load_state_dict(state["criterion"])
         optimizer.load_state_dict(state["optimizer"])

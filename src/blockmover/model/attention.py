@@ -18,7 +18,8 @@ What "own context parameters" is for each module (README "Deviations and choices
 - cnn: each role has its own convolution filters; h_CNN^role is scored by the shared W_A and
   h_CNN^offset feeds the offset MLP (the paper's mu_o = W_2 sigma(W_1 h_CNN + a_1) + a_2).
 - last-hidden: each role has its own tanh(W_role h_m + b_role); the paper's bare c_i^T W_A h_m
-  would otherwise give P(R) = P(S).
+  would otherwise give P(R) = P(S). `model.last_hidden_context: paper` keeps the bare h_m for
+  the source and the offset and gives only the reference a (linear) context of its own.
 - dual: each role has its own tanh projection u_t = tanh(W_role h_t + b_role) of every hidden
   state; W_word and W_block are shared. The offset reads its role's projection of h_m.
 """
@@ -33,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from blockmover.config import Attention, ModelConfig
+from blockmover.config import Attention, LastHiddenContext, ModelConfig
 
 ROLES = ("source", "reference", "offset")
 
@@ -154,12 +155,41 @@ class CnnAttention(nn.Module):
         return score_roles(blocks, self.attention_matrix, contexts)
 
 
-class LastHiddenAttention(nn.Module):
-    """A(c_i, H) = c_i^T W_A tanh(W_role h_m + b_role)."""
+def tanh_contexts(layer: nn.Linear, last: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Ours: every role reads tanh(W_role h_m + b_role), the roles side by side in `layer`."""
+    context = torch.tanh(layer(last)).view(len(last), len(ROLES), -1)  # (B, roles, D)
+    return {role: context[:, i] for i, role in enumerate(ROLES)}
 
-    def __init__(self, hidden_dim: int, block_dim: int):
+
+def paper_contexts(layer: nn.Linear, last: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The equation as written, A(c_i, H) = c_i^T W_A h_m, for the source; the reference's
+    "independent context parameters" are one linear map W_R h_m + b_R (`layer`), without which
+    P(R) would equal P(S); the offset MLP reads h_m as the CNN's reads h_CNN."""
+    return {"source": last, "reference": layer(last), "offset": last}  # each (B, D)
+
+
+LAST_HIDDEN_CONTEXTS: dict[
+    LastHiddenContext, tuple[int, Callable[[nn.Linear, torch.Tensor], dict[str, torch.Tensor]]]
+] = {
+    LastHiddenContext.TANH: (len(ROLES), tanh_contexts),
+    LastHiddenContext.PAPER: (1, paper_contexts),
+}
+"""`model.last_hidden_context` -> (roles stored in the context layer, the role vectors)."""
+
+
+class LastHiddenAttention(nn.Module):
+    """A(c_i, H) = c_i^T W_A s_role, s_role = tanh(W_role h_m + b_role) (ours, the default) or
+    the paper's bare h_m for the source (`model.last_hidden_context`)."""
+
+    def __init__(
+        self,
+        hidden_dim: int,
+        block_dim: int,
+        context: LastHiddenContext = LastHiddenContext.TANH,
+    ):
         super().__init__()
-        self.context = nn.Linear(hidden_dim, len(ROLES) * hidden_dim)  # the roles side by side
+        stored, self.role_contexts = LAST_HIDDEN_CONTEXTS[LastHiddenContext(context)]
+        self.context = nn.Linear(hidden_dim, stored * hidden_dim)  # stored roles side by side
         self.sentence_dim = hidden_dim
         self.attention_matrix = _matrix(block_dim, hidden_dim)  # W_A, shared
 
@@ -172,9 +202,8 @@ class LastHiddenAttention(nn.Module):
         roles: tuple[str, ...] = ROLES,
     ) -> AttentionOutput:
         check_roles(roles)
-        context = torch.tanh(self.context(last)).view(len(last), len(ROLES), -1)  # (B, roles, D)
-        contexts = {role: context[:, ROLES.index(role)] for role in roles}
-        return score_roles(blocks, self.attention_matrix, contexts)
+        every = self.role_contexts(self.context, last)  # role -> (B, D)
+        return score_roles(blocks, self.attention_matrix, {role: every[role] for role in roles})
 
 
 class DualAttention(nn.Module):
@@ -235,7 +264,9 @@ ATTENTION: dict[Attention, Callable[[ModelConfig], AttentionModule]] = {
     Attention.CNN: lambda cfg: CnnAttention(
         cfg.hidden_dim, cfg.block_dim, list(cfg.cnn_kernel_sizes), cfg.cnn_filters
     ),
-    Attention.LAST_HIDDEN: lambda cfg: LastHiddenAttention(cfg.hidden_dim, cfg.block_dim),
+    Attention.LAST_HIDDEN: lambda cfg: LastHiddenAttention(
+        cfg.hidden_dim, cfg.block_dim, cfg.last_hidden_context
+    ),
     Attention.DUAL: lambda cfg: DualAttention(cfg.hidden_dim, cfg.block_dim),
 }
 """`model.attention` -> the module it builds from the model config; add a variant here."""

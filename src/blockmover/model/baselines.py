@@ -216,8 +216,13 @@ class BiskBaseline(nn.Module):
             source_position=source_position,
         )
 
-    def clipped_parameters(self) -> list[nn.Parameter]:
-        return (
-            self.source_tower.encoder.clipped_parameters()
-            + self.target_tower.encoder.clipped_parameters()
-        )
+    def clip_groups(self) -> list[list[nn.Parameter]]:
+        """Each tower's clipped parameters (the RNN's LSTM; none for the FFN), a group each."""
+        return [
+            self.source_tower.encoder.clipped_parameters(),
+            self.target_tower.encoder.clipped_parameters(),
+        ]
+
+    def parts(self) -> dict[str, nn.Module]:
+        """The towers, which the original trained and selected as separate runs."""
+        return {"source": self.source_tower, "target": self.target_tower}

@@ -124,9 +124,13 @@ class SourceTargetModel(nn.Module):
         weights = torch.softmax(reference_logits, -1)  # (B, N): P(R = b_i)
         return torch.einsum("bn,bnd->bd", weights, per_block)  # (B, 3)
 
-    def clipped_parameters(self) -> list[nn.Parameter]:
-        """The LSTM's parameters: the paper clips gradients there."""
-        return list(self.encoder.lstm.parameters())
+    def clip_groups(self) -> list[list[nn.Parameter]]:
+        """One group, the LSTM's parameters: the paper clips gradients there."""
+        return [list(self.encoder.lstm.parameters())]
+
+    def parts(self) -> dict[str, nn.Module]:
+        """One model trained as a whole has no parts to choose separately."""
+        return {}
 
 
 class NonJointModel(nn.Module):
@@ -157,8 +161,15 @@ class NonJointModel(nn.Module):
             reference_word_weights=target.reference_word_weights,
         )
 
-    def clipped_parameters(self) -> list[nn.Parameter]:
-        return self.source_model.clipped_parameters() + self.target_model.clipped_parameters()
+    def clip_groups(self) -> list[list[nn.Parameter]]:
+        """Each model's LSTM, a group each (`train.clip_scope` decides whether one norm spans
+        them, as before issue 13, or each model clips its own, as two separate runs would)."""
+        return self.source_model.clip_groups() + self.target_model.clip_groups()
+
+    def parts(self) -> dict[str, nn.Module]:
+        """The two models, for choosing each one's epoch by its own task
+        (`train.part_selection: separate`): the paper reports them as two rows of Table 1."""
+        return {"source": self.source_model, "target": self.target_model}
 
 
 def _masked(scores: torch.Tensor | None, block_mask: torch.Tensor) -> torch.Tensor | None:

@@ -13,7 +13,7 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 
-from blockmover.config import TargetLoss
+from blockmover.config import LossConfig, TargetLoss, TargetReadout
 
 
 @dataclass
@@ -62,7 +62,9 @@ class ModelFamily(Protocol):
 
     forward: words (B, L) ids (0 pads), lengths (B,), world (B, N, 3) metres, block_mask (B, N)
     -> a whole ModelOutput. `sentence_dim` is D_s of `offset_sentence`, which sizes the REINFORCE
-    baseline; `clipped_parameters` are the ones gradient clipping applies to.
+    baseline; `clip_groups` are the parameters gradient clipping applies to, one group per
+    separately trained model; `parts` names a two-model family's source and target models (empty
+    for a model trained as one).
     """
 
     sentence_dim: int
@@ -75,7 +77,9 @@ class ModelFamily(Protocol):
         block_mask: torch.Tensor,
     ) -> ModelOutput: ...
 
-    def clipped_parameters(self) -> list[nn.Parameter]: ...
+    def clip_groups(self) -> list[list[nn.Parameter]]: ...
+
+    def parts(self) -> dict[str, nn.Module]: ...
 
     # The nn.Module methods the trainer and the loaders use.
     def parameters(self, recurse: bool = True) -> Iterator[nn.Parameter]: ...
@@ -119,25 +123,42 @@ def most_probable_reference_target(output: ModelOutput) -> torch.Tensor:
     return output.block_positions[rows, chosen] + output.need("offset_mean")
 
 
-TARGET_PREDICTIONS: dict[TargetLoss, Callable[[ModelOutput], torch.Tensor]] = {
-    TargetLoss.EXPECTATION: expected_target,
-    TargetLoss.SAMPLING: most_probable_reference_target,
+TARGET_READOUTS: dict[TargetReadout, Callable[[ModelOutput], torch.Tensor]] = {
+    TargetReadout.EXPECTATION: expected_target,
+    TargetReadout.MOST_PROBABLE: most_probable_reference_target,
 }
-"""`loss.target` -> how a model trained with it predicts the target (section "Inference")."""
+"""`loss.readout` -> how the target is read from a model's output (section "Inference");
+`auto` is the loss's own read-out (`LOSS_READOUTS`)."""
+
+LOSS_READOUTS: dict[TargetLoss, TargetReadout] = {
+    TargetLoss.EXPECTATION: TargetReadout.EXPECTATION,
+    TargetLoss.SAMPLING: TargetReadout.MOST_PROBABLE,  # "a single block as the target reference"
+}
+"""`loss.target` -> the read-out of a model trained with it (`loss.readout: auto`)."""
 
 
-def predicted_target(output: ModelOutput, target_mode: TargetLoss | str) -> torch.Tensor:
-    """(B, 3) block lengths: t_E for expectation models, r* + mu_o for sampling models."""
-    return TARGET_PREDICTIONS[TargetLoss(target_mode)](output)
+def readout_of(loss: LossConfig) -> TargetReadout:
+    """The read-out a run's loss config asks for, `auto` resolved through its target loss."""
+    if loss.readout == TargetReadout.AUTO:
+        return LOSS_READOUTS[TargetLoss(loss.target)]
+    return TargetReadout(loss.readout)
 
 
-def outputs_of(out: ModelOutput, target_mode: TargetLoss | str) -> dict[str, torch.Tensor]:
+def predicted_target(output: ModelOutput, mode: TargetReadout | TargetLoss | str) -> torch.Tensor:
+    """(B, 3) block lengths by a read-out, or by a target loss's own read-out: t_E for
+    expectation models, r* + mu_o for sampling models."""
+    if mode in {str(loss) for loss in TargetLoss}:
+        mode = LOSS_READOUTS[TargetLoss(mode)]
+    return TARGET_READOUTS[TargetReadout(mode)](output)
+
+
+def outputs_of(out: ModelOutput, mode: TargetReadout | TargetLoss | str) -> dict[str, torch.Tensor]:
     """What a prediction reads of a model's output (train's dev scoring and predict share it)."""
     result = {
         "source_probs": out.source_probs,
         "reference_probs": out.reference_probs,
         "offset": out.need("offset_mean"),
-        "target": predicted_target(out, target_mode),
+        "target": predicted_target(out, mode),
     }
     if out.source_word_weights is not None:
         result["source_word_weights"] = out.source_word_weights
