@@ -651,7 +651,8 @@ def _write_run_files(
 
 
 def _resumable(values: dict[str, Any]) -> dict[str, Any]:
-    """A resumed run may be given more epochs or another thread count (the thread count does not
-    change the numbers; README "Speed"); every other setting must match."""
+    """A resumed run may be given more epochs or another thread count (from then on its numbers
+    are those of that count, which changes the kernels' sums: README "Speed"); every other
+    setting must match."""
     free = ("epochs", "threads")
     return {**values, "train": {k: v for k, v in values["train"].items() if k not in free}}
