@@ -1,6 +1,6 @@
 """The Ray engine (issue 15): the commands stay Ray-free until they run; a run whose node is
 removed mid-run finishes through Ray's retry with the numbers of an uninterrupted run; the
-shared-folder probe; time left from the finished runs."""
+shared-folder probe; time left from the finished runs; k-fold arms with settings of their own."""
 
 from __future__ import annotations
 
@@ -20,8 +20,15 @@ from toys import TINY
 
 from blockmover.checkpoint import BEST, METRICS
 from blockmover.cluster import _probe
-from blockmover.config import load_config
-from blockmover.runner import RunSpec, _Progress, _Running, plan_runs, train_runs
+from blockmover.config import LastHiddenContext, config_from_dict, load_config
+from blockmover.runner import (
+    RunSpec,
+    _Progress,
+    _Running,
+    plan_fold_runs,
+    plan_runs,
+    train_runs,
+)
 from blockmover.train import train
 
 
@@ -154,3 +161,28 @@ def test_a_retry_waits_for_the_lock_of_its_dying_predecessor(tmp_path: Path) -> 
     holder.join()
     with lock_run_folder(tmp_path):  # and the lock is free
         pass
+
+
+def test_fold_runs_train_each_arm_with_its_own_settings_and_fold(
+    ray_cluster, tmp_path: Path, data_dir: Path
+) -> None:
+    """`plan_fold_runs` (scripts/kfold.py): each arm's settings and each fold reach its run's
+    config; a second call finds every run done."""
+    settings = [*TINY, "train.epochs=1", "train.batch_size=512"]
+    arms = {
+        "plain": ("last-hidden", []),
+        "paper": ("last-hidden", ["model.last_hidden_context=paper"]),
+    }
+    specs = plan_fold_runs(arms, 2, [0], tmp_path, settings)
+    names = [spec.name for spec in specs]
+    assert names == ["plain-fold0-0", "plain-fold1-0", "paper-fold0-0", "paper-fold1-0"]
+    console = Console(file=io.StringIO(), width=200)
+    report = train_runs(specs, 2, data_dir, "cpu", settings, console)
+    assert sorted(report.trained) == sorted(names) and not report.failed
+    for spec in specs:
+        cfg = config_from_dict(json.loads((spec.folder / "config.json").read_text()))
+        assert (cfg.train.folds, cfg.train.fold) == (2, int(spec.name[-3]))
+        paper = cfg.model.last_hidden_context == LastHiddenContext.PAPER
+        assert paper == spec.name.startswith("paper")
+    again = train_runs(specs, 2, data_dir, "cpu", settings, console)
+    assert sorted(again.reused) == sorted(names) and not again.trained

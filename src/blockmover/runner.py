@@ -78,13 +78,15 @@ def table_configs() -> list[str]:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of the tables: a config, a seed, its folder and its epoch budget."""
+    """One run of the tables: a config, a seed, its folder and its epoch budget; `overrides`
+    are this run's own `key=value` settings (a k-fold arm's), applied before the call's."""
 
     config: str
     seed: int
     folder: Path
     epochs: int
     expected: str  # the run's config as canonical JSON, to tell a foreign folder from ours
+    overrides: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -116,6 +118,29 @@ def plan_runs(
     return [spec(c, s) for s in range(seeds) for c in headline] + [
         spec(c, s) for s in range(seeds) for c in rest
     ]
+
+
+def plan_fold_runs(
+    arms: dict[str, tuple[str, Sequence[str]]],
+    folds: int,
+    seeds: Sequence[int],
+    runs_dir: str | Path,
+    overrides: Sequence[str] = (),
+) -> list[RunSpec]:
+    """The scene-grouped k-fold runs of some arms (name -> (config, its `key=value` settings)):
+    every arm, fold and seed, in folders `NAME-foldF-S` (what `scripts/compare_runs.py --folds`
+    pairs), arm by arm, so that a stopped sweep leaves whole arms."""
+    runs_dir = Path(runs_dir)
+    specs = []
+    for arm, (config, settings) in arms.items():
+        for seed in seeds:
+            for fold in range(folds):
+                own = (*settings, f"train.folds={folds}", f"train.fold={fold}")
+                cfg = load_config(config, [*own, *overrides, f"seed={seed}"])
+                folder = runs_dir / f"{arm}-fold{fold}-{seed}"
+                expected = _canonical(config_to_dict(cfg))
+                specs.append(RunSpec(config, seed, folder, cfg.train.epochs, expected, own))
+    return specs
 
 
 def _canonical(values: dict[str, Any]) -> str:
@@ -204,7 +229,7 @@ def _train_task(
     began = time.perf_counter()
     try:
         first = epochs_done(spec.folder)
-        cfg = load_config(spec.config, [*overrides, f"seed={spec.seed}"])
+        cfg = load_config(spec.config, [*spec.overrides, *overrides, f"seed={spec.seed}"])
         train(cfg, spec.folder, data_dir, device, progress=False)
     except BlockmoverError as err:
         with log.open("a") as f:
