@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from compare_runs import seeds_of  # the same seed ranges as the comparison reads
 from rich.console import Console
 
 from blockmover.runner import plan_fold_runs, train_runs
@@ -27,11 +28,6 @@ def parse_arm(text: str) -> tuple[str, tuple[str, list[str]]]:
         raise SystemExit(f"--arm takes NAME=CONFIG[:key=value,...], not {text!r}")
     config, _, settings = rest.partition(":")
     return name, (config, [item for item in settings.split(",") if item])
-
-
-def seeds_of(text: str) -> list[int]:
-    low, _, high = text.partition("-")
-    return list(range(int(low), int(high or low) + 1))
 
 
 def main() -> None:

@@ -158,8 +158,8 @@ def train(
 
     rows = read_metrics(run)
     best = min((r for r in rows if r["best"]), key=lambda r: r["selection"], default=None)
-    if rows and "best_parts" in rows[-1]:  # train.part_selection: separate
-        epochs = rows[-1]["best_parts"]
+    epochs = rows[-1].get("best_parts") if rows else None  # train.part_selection: separate
+    if epochs and min(epochs.values()) >= 0:
         source, target = rows[epochs["source"]], rows[epochs["target"]]
         err.print(
             f"best epochs: source {epochs['source']} (dev source acc "

@@ -215,7 +215,7 @@ class PartChoice:
         return improved
 
     def state_dict(self) -> dict[str, torch.Tensor]:
-        """The composed weights, in the model's own key order (what `save_weights` writes)."""
+        """The composed weights, each part's from its best epoch (what `save_weights` writes)."""
         return self.weights
 
     def resume_state(self) -> dict[str, Any]:
@@ -451,11 +451,10 @@ def _train(
             metrics_log.append(row)
             write_metrics(out_dir, metrics_log)
             save_weights(out_dir / LAST, scored, {**meta, "epoch": epoch})
-            if is_best and choice is None:
-                save_weights(out_dir / BEST, scored, {**meta, "epoch": epoch})
-            elif is_best and choice is not None:
-                part_meta = {**meta, "epoch": epoch, "part_epochs": dict(choice.epochs)}
-                save_weights(out_dir / BEST, choice, part_meta)
+            if is_best:
+                parts_meta = {"part_epochs": dict(choice.epochs)} if choice is not None else {}
+                best = scored if choice is None else choice  # choice: the parts' best epochs
+                save_weights(out_dir / BEST, best, {**meta, "epoch": epoch, **parts_meta})
             save_state(
                 out_dir / STATE,
                 {
