@@ -170,7 +170,7 @@ def test_fold_runs_train_each_arm_with_its_own_settings_and_fold(
     config; a second call finds every run done."""
     settings = [*TINY, "train.epochs=1", "train.batch_size=512"]
     arms = {
-        "plain": ("last-hidden", []),
+        "plain": ("last-hidden", ["model.last_hidden_context=tanh"]),
         "paper": ("last-hidden", ["model.last_hidden_context=paper"]),
     }
     specs = plan_fold_runs(arms, 2, [0], tmp_path, settings)

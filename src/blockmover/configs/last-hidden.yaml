@@ -2,3 +2,9 @@
 name: last-hidden
 model:
   attention: last-hidden
+  # The paper's equation as written (issue 13): the source scores c_i^T W_A h_m with the bare
+  # h_m, the reference one linear context W_R h_m + b_R, the offset MLP reads h_m. Chosen on the
+  # 4-fold k-fold inside train, seed 0: 43.5% / 3.33 against the per-role tanh's 42.4% / 3.29
+  # (+1.1 [-1.2, +3.3] points, +0.04 [-0.03, +0.11]), a tie, which the rule written before the
+  # runs gives to the paper's equation (README "Deviations and choices").
+  last_hidden_context: paper
