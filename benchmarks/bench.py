@@ -8,7 +8,8 @@ is timed too; without it a freshly initialised model is used.
 
 The floor (issue 14) is the FLOPs of the real, unpadded tokens divided by the rate this machine
 sustains on an LSTM-shaped fp32 product (32x512 @ 512x1024 `torch.mm`), measured in the same run
-at the thread count in use. FLOPs are `torch.utils.flop_counter.FlopCounterMode`'s count plus
+at the thread count in use; a `train.precision=bf16` run's training floor is at the bf16 rate of
+the same product (`machine.gemm_gflops_bf16`). FLOPs are `torch.utils.flop_counter.FlopCounterMode`'s count plus
 the LSTM's, computed from its shapes: FlopCounterMode has no formula for the oneDNN RNN op and
 counts nothing for `nn.LSTM` on the CPU. Every op of these models is per instruction, so one
 instruction of each (length, blocks) shape is counted and multiplied by how many share it.
@@ -50,11 +51,14 @@ from blockmover.train import train
 GEMM_SHAPE = (32, 512, 1024)  # m, k, n: a batch of 32 through an LSTM-sized weight
 
 
-def gemm_gflops(seconds: float = 0.3, repeats: int = 5) -> float:
-    """The sustained fp32 `torch.mm` rate (GFLOP/s) of GEMM_SHAPE at the current thread count:
-    the median of `repeats` timings of about `seconds` each, after a warm-up."""
+def gemm_gflops(
+    seconds: float = 0.3, repeats: int = 5, dtype: torch.dtype = torch.float32
+) -> float:
+    """The sustained `torch.mm` rate (GFLOP/s) of GEMM_SHAPE in `dtype` at the current thread
+    count: the median of `repeats` timings of about `seconds` each, after a warm-up."""
     m, k, n = GEMM_SHAPE
-    a, b, out = torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)
+    a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
+    out = torch.empty(m, n, dtype=dtype)
     flops = 2 * m * k * n
     began, calls = time.perf_counter(), 0
     while time.perf_counter() - began < 0.2:  # warm-up; sizes the timed loops
@@ -307,12 +311,17 @@ def main(argv: list[str] | None = None) -> dict:
         torch.set_num_threads(threads)
     report: dict = {"torch": torch.__version__, "threads": torch.get_num_threads()}
     gflops = round(gemm_gflops(), 1)
-    report["machine"] = {"gemm_gflops": gflops}
+    bf16_gflops = round(gemm_gflops(dtype=torch.bfloat16), 1)
+    report["machine"] = {"gemm_gflops": gflops, "gemm_gflops_bf16": bf16_gflops}
     if not args.skip_training:
         report["training"] = time_training(args.config, args.epochs, args.overrides)
         cfg = load_config(args.config, [*args.overrides, f"train.epochs={args.epochs}"])
         seconds = report["training"]["seconds_per_epoch_median"]
-        report["training"].update(floor(training_flops(cfg), seconds, gflops))
+        # A bf16 run's floor is at the bf16 rate (an older checkout has no train.precision).
+        precision = str(getattr(cfg.train, "precision", "fp32"))
+        report["training"]["precision"] = precision
+        rate = bf16_gflops if precision == "bf16" else gflops
+        report["training"].update(floor(training_flops(cfg), seconds, rate))
     if args.run:
         members = load_runs([args.run])
     else:

@@ -19,6 +19,7 @@ from blockmover.config import (
     LastHiddenContext,
     ModelKind,
     PartSelection,
+    Precision,
     Selection,
     SourceLoss,
     TargetLoss,
@@ -35,7 +36,7 @@ from blockmover.losses import SOURCE_LOSSES, Criterion, Stage
 from blockmover.model import MODELS, build_model
 from blockmover.model.attention import ATTENTION, LAST_HIDDEN_CONTEXTS
 from blockmover.model.output import LOSS_READOUTS, TARGET_READOUTS
-from blockmover.train import CLIP_SCOPES, PART_SELECTION, SELECTION
+from blockmover.train import CLIP_SCOPES, PART_SELECTION, PRECISIONS, SELECTION
 
 CONFIGS = sorted(shipped_configs())
 
@@ -51,6 +52,7 @@ def test_every_choice_has_its_registry_entry():
         LastHiddenContext: LAST_HIDDEN_CONTEXTS,
         ClipScope: CLIP_SCOPES,
         PartSelection: PART_SELECTION,
+        Precision: PRECISIONS,
     }
     for kind, registry in registries.items():
         assert set(registry) == set(kind), kind.__name__

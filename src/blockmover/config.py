@@ -41,6 +41,7 @@ __all__ = [
     "ModelConfig",
     "ModelKind",
     "PartSelection",
+    "Precision",
     "Selection",
     "SourceLoss",
     "TargetLoss",
@@ -153,6 +154,15 @@ class PartSelection(Choice):
     SEPARATE = "separate"
 
 
+class Precision(Choice):
+    """`train.precision`: the arithmetic of the training step's forward pass (`train.PRECISIONS`;
+    issue 14, beyond the paper). Scoring, prediction and the weights stay float32."""
+
+    FP32 = "fp32"  # float32 throughout (the paper's tables)
+    BF16 = "bf16"  # torch.autocast to bfloat16: matrix products, convolutions and the LSTM in
+    # bfloat16 (fast where the CPU has AMX or AVX512-BF16), the model's outputs and the loss float32
+
+
 class SourceLoss(Choice):
     """`loss.source` (`losses.SOURCE_LOSSES`)."""
 
@@ -249,6 +259,7 @@ class TrainConfig:
     # trained (ours; 1 keeps every train word and leaves the unknown embedding untrained).
     vocab_min_count: int = 1
     threads: int = 0  # 0: torch's default (all cores)
+    precision: Precision = Precision.FP32  # ours (issue 14): bf16 autocast of the forward pass
     # Beyond the paper: probability of the left/right mirror augmentation (train.mirror_batch),
     # and templated instructions added per train world (probes.synthetic_examples).
     mirror: float = 0.0

@@ -21,6 +21,7 @@ import platform
 import subprocess
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -51,6 +52,7 @@ from blockmover.config import (
     Config,
     GlobalNoise,
     PartSelection,
+    Precision,
     Selection,
     TrainConfig,
     config_from_dict,
@@ -80,6 +82,7 @@ __all__ = [
     "CLIP_SCOPES",
     "PART_SCORES",
     "PART_SELECTION",
+    "PRECISIONS",
     "SELECTION",
     "PartChoice",
     "TrainingError",
@@ -145,6 +148,14 @@ is the training objective on dev (the Bisk et al. 2016 baselines' selection)."""
 def selection_score(metrics: dict[str, float], selection: Selection | str) -> float:
     """The `selection` score of one epoch's dev metrics (lower is better)."""
     return SELECTION[Selection(selection)](metrics)
+
+
+PRECISIONS: dict[Precision, Callable[[torch.device], AbstractContextManager[Any]]] = {
+    Precision.FP32: lambda device: nullcontext(),
+    Precision.BF16: lambda device: torch.autocast(device.type, dtype=torch.bfloat16),
+}
+"""`train.precision` -> the context the training step's forward pass runs in (issue 14; the
+weights, Adam's state, the loss and every dev score stay float32)."""
 
 
 CLIP_SCOPES: dict[ClipScope, Callable[[list[list[nn.Parameter]]], list[list[nn.Parameter]]]] = {
@@ -556,7 +567,10 @@ def _train_epoch(
         batch = Batch(batch.words, batch.lengths, world, batch.block_mask, batch.source, target).to(
             device
         )
-        out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
+        with PRECISIONS[Precision(cfg.train.precision)](device):
+            out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
+        if cfg.train.precision != Precision.FP32:
+            out = out.float()  # the loss in float32
         gold = None if gold is None else gold.to(device)
         losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator, gold)
         loss = losses["total"]

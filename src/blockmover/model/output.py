@@ -7,7 +7,7 @@ Positions and offsets are in block lengths throughout.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import Any, Protocol
 
 import torch
@@ -37,6 +37,14 @@ class ModelOutput:
         if value is None:
             raise ValueError(f"this model output has no {name} (its role was not asked for)")
         return value
+
+    def float(self) -> ModelOutput:
+        """The same outputs in float32 (a bfloat16 forward pass's, `train.PRECISIONS`)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return replace(
+            self,
+            **{k: v.float() for k, v in values.items() if v is not None and v.is_floating_point()},
+        )
 
     @property
     def source_probs(self) -> torch.Tensor:
