@@ -32,18 +32,8 @@ import numpy as np
 
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Example, load_split, tokenize
+from blockmover.floors import padded_worlds
 from blockmover.metrics import example_errors, summarize
-
-
-def padded_worlds(examples: list[Example]) -> tuple[np.ndarray, np.ndarray]:
-    """Worlds (E, N, 3) metres, zero-padded, and their block masks (E, N)."""
-    blocks = max(len(ex.world) for ex in examples)
-    worlds = np.zeros((len(examples), blocks, 3))
-    mask = np.zeros((len(examples), blocks), dtype=bool)
-    for row, ex in enumerate(examples):
-        worlds[row, : len(ex.world)] = ex.world
-        mask[row, : len(ex.world)] = True
-    return worlds, mask
 
 
 def centroids(worlds: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -23,12 +23,21 @@ TARGET_KEYS = ("target_mean", "target_median")
 SOURCE_KEYS = ("source_acc", "source_mean", "source_median")
 
 
-def _score(examples: list[Example], pred_source: np.ndarray, pred_target: np.ndarray) -> dict:
-    """The five metrics of one set of predictions (worlds may differ in size)."""
+def padded_worlds(examples: list[Example]) -> tuple[np.ndarray, np.ndarray]:
+    """The examples' worlds (E, N, 3) metres, zero-padded to the largest, and their block masks
+    (E, N)."""
     blocks = max(len(ex.world) for ex in examples)
     worlds = np.zeros((len(examples), blocks, 3))
+    mask = np.zeros((len(examples), blocks), dtype=bool)
     for row, ex in enumerate(examples):
         worlds[row, : len(ex.world)] = ex.world
+        mask[row, : len(ex.world)] = True
+    return worlds, mask
+
+
+def _score(examples: list[Example], pred_source: np.ndarray, pred_target: np.ndarray) -> dict:
+    """The five metrics of one set of predictions (worlds may differ in size)."""
+    worlds, _ = padded_worlds(examples)
     true_source = np.array([ex.source for ex in examples])
     true_target = np.stack([ex.target for ex in examples])
     return summarize(example_errors(worlds, true_source, pred_source, true_target, pred_target))

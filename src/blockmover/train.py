@@ -569,8 +569,7 @@ def _train_epoch(
         )
         with PRECISIONS[Precision(cfg.train.precision)](device):
             out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
-        if cfg.train.precision != Precision.FP32:
-            out = out.float()  # the loss in float32
+        out = out.float()  # the loss in float32 (float32 tensors are returned as they are)
         gold = None if gold is None else gold.to(device)
         losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator, gold)
         loss = losses["total"]
