@@ -4,7 +4,7 @@
 
 Prints one JSON object. Not a test: numbers depend on the machine and its load.
 With --run, inference is timed on that trained run, and `POST /api/predict` of the demo server
-is timed too; without it a freshly initialised model is used.
+is timed too (the real server on a loopback port); without it a freshly initialised model is used.
 
 The floor (issue 14) is the FLOPs of the real, unpadded tokens divided by the rate this machine
 sustains on an LSTM-shaped fp32 product (32x512 @ 512x1024 `torch.mm`), measured in the same run
@@ -232,23 +232,66 @@ def time_inference(members: list[TrainedModel]) -> dict:
 
 
 def time_server(members: list[TrainedModel]) -> dict:
+    """`POST /api/predict` against the real server (uvicorn on a free loopback port, in a thread
+    of this process) over one kept-alive HTTP connection, as a browser page sends its requests;
+    and through Starlette's TestClient, which starts a thread and an event loop for every
+    request (the harness's own cost, about 4 ms here: the number issue 14's baseline used)."""
+    import http.client
+    import socket
+    import threading
+
+    import uvicorn
     from fastapi.testclient import TestClient
 
     from blockmover.serve import create_app
 
     example = load_split("test")[0]
-    client = TestClient(create_app(DictPredictor(BlockMover(members))), base_url="http://localhost")
+    app = create_app(DictPredictor(BlockMover(members)))
     body = {"world": example.world.tolist(), "instruction": example.instruction}
-    client.post("/api/predict", json=body)
-    times = []
-    for _ in range(50):
-        began = time.perf_counter()
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.01)
+    connection = http.client.HTTPConnection("127.0.0.1", port)
+    payload, headers = json.dumps(body), {"Content-Type": "application/json"}
+
+    def over_http() -> None:
+        connection.request("POST", "/api/predict", payload, headers)
+        answer = connection.getresponse()
+        answer.read()
+        assert answer.status == 200, answer.status
+
+    client = TestClient(app, base_url="http://localhost")
+
+    def through_testclient() -> None:
         assert client.post("/api/predict", json=body).status_code == 200
-        times.append(time.perf_counter() - began)
+
+    try:
+        served, harness = _latencies(over_http), _latencies(through_testclient)
+    finally:
+        connection.close()
+        server.should_exit = True
+        thread.join()
     return {
-        "serve_predict_ms_median": round(1000 * statistics.median(times), 2),
-        "serve_predict_ms_max": round(1000 * max(times), 2),
+        "serve_predict_ms_median": round(1000 * statistics.median(served), 2),
+        "serve_predict_ms_max": round(1000 * max(served), 2),
+        "serve_testclient_ms_median": round(1000 * statistics.median(harness), 2),
     }
+
+
+def _latencies(call: Callable[[], None], repeats: int = 50) -> list[float]:
+    """Seconds of each of `repeats` calls, after one warm-up call."""
+    call()
+    times = []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - began)
+    return times
 
 
 def _wall(command: list[str], repeats: int) -> float:

@@ -369,3 +369,33 @@ def test_loaded_scene_round_trips_through_predict(client: TestClient) -> None:
     )
     assert r.status_code == 200
     assert r.json()["source"] == scene["true_source"]
+
+
+def test_predictions_run_on_one_thread_at_one_intra_op_thread(fake_predictor) -> None:
+    """Every request's prediction runs on the same dedicated thread (models are not assumed
+    thread-safe), which torch runs at one intra-op thread; the caller's setting is untouched."""
+    import threading
+
+    import torch
+
+    seen: list[tuple[int, int]] = []
+
+    class Recording(fake_predictor):  # type: ignore[misc, valid-type]
+        def predict(self, world: list[list[float]], instruction: str) -> dict:
+            seen.append((threading.get_ident(), torch.get_num_threads()))
+            return super().predict(world, instruction)
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        client = TestClient(create_app(Recording()), base_url="http://localhost")
+        for text in ("move the right block up", "put it left", "move it"):
+            r = client.post("/api/predict", json={"world": world(3), "instruction": text})
+            assert r.status_code == 200
+        assert len(seen) == 3
+        assert len({ident for ident, _ in seen}) == 1
+        assert seen[0][0] != threading.get_ident()
+        assert all(threads == 1 for _, threads in seen)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -37,14 +37,13 @@ import ipaddress
 import json
 import logging
 import re
-import threading
 import time
 from collections.abc import Awaitable, Callable, Iterable, Mapping, MutableMapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Protocol
 
 from fastapi import FastAPI, Request
-from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -303,6 +302,14 @@ def _answers(*statuses: int) -> dict[int | str, dict[str, Any]]:
     return {s: {"model": ErrorResponse, "description": _ANSWERS[s]} for s in statuses}
 
 
+def _one_intra_op_thread() -> None:
+    """The prediction thread's setup: one instruction is a few small matrix products, for which
+    a second OpenMP thread costs more than it gives (and, from a non-main thread, far more)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def create_app(
     predictor: Predictor,
     scenes: Mapping[str, Sequence[dict]] | None = None,
@@ -323,7 +330,13 @@ def create_app(
         raise ValueError(f"the body timeout is a number of seconds above 0, not {body_timeout}")
     scene_map: dict[str, list[dict]] = {str(k): list(v) for k, v in (scenes or {}).items()}
     max_blocks = max(1, min(MAX_BLOCKS, int(getattr(predictor, "max_blocks", MAX_BLOCKS))))
-    predict_lock = threading.Lock()  # models are not assumed thread-safe
+    # Every prediction runs on this one thread, models not being assumed thread-safe, and with
+    # one intra-op thread: from a thread other than the main one, torch's two-thread OpenMP
+    # regions made a prediction 2x slower here (issue 14: 8.1 ms against 3.0-3.5 ms at one
+    # thread, on 2 cores; `_one_intra_op_thread`).
+    predict_thread = ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="blockmover-predict", initializer=_one_intra_op_thread
+    )
 
     app = FastAPI(
         title="blockmover demo",
@@ -395,11 +408,10 @@ def create_app(
             )
         return {"id": str(index), **examples[index], "split": split, "index": index}
 
-    def _predict_locked(world: list[list[float]], instruction: str) -> tuple[Any, float]:
-        with predict_lock:
-            start = time.perf_counter()
-            result = predictor.predict(world, instruction)
-            return result, (time.perf_counter() - start) * 1000.0
+    def _predict_timed(world: list[list[float]], instruction: str) -> tuple[Any, float]:
+        start = time.perf_counter()
+        result = predictor.predict(world, instruction)
+        return result, (time.perf_counter() - start) * 1000.0
 
     @app.post(
         "/api/predict",
@@ -413,8 +425,8 @@ def create_app(
         except ValueError as exc:
             raise _ApiError(422, str(exc)) from None
         try:
-            result, elapsed_ms = await run_in_threadpool(
-                _predict_locked, request.world, request.instruction
+            result, elapsed_ms = await asyncio.get_running_loop().run_in_executor(
+                predict_thread, _predict_timed, request.world, request.instruction
             )
         except ValueError as exc:
             raise _ApiError(422, str(exc) or "the model cannot take this world") from None
