@@ -16,23 +16,34 @@ from blockmover.predict import TrainedModel
 WORLD = [[-0.3, 0.0762, 0.4], [0.25, 0.0762, 0.4], [0.25, 0.2286, 0.4], [0.0, 0.0762, -0.5]]
 
 
-def _mover(name: str = "full") -> BlockMover:
-    cfg = tiny_config(name)
+def _mover(name: str = "full", extra: list[str] | None = None) -> BlockMover:
+    cfg = tiny_config(name, extra)
     vocab = Vocab.build(SENTENCES)
     model = build_model(cfg.model, len(vocab)).eval()
     return BlockMover([TrainedModel(None, cfg, vocab, model, 0)])
 
 
-@pytest.mark.parametrize("name", ["full", "dual", "sampling"])
-def test_predict_on_a_hand_made_world(name):
-    result = _mover(name).predict(WORLD, "move the left block onto the zorblax stack")
+@pytest.mark.parametrize(
+    ("name", "readout"),
+    [
+        ("full", "auto"),
+        ("dual", "auto"),
+        ("sampling", "most-probable"),
+        ("sampling", "expectation"),
+    ],
+)
+def test_predict_on_a_hand_made_world(name, readout):
+    """The target is read out as the run's `loss.readout` says, and `target_mode` names it."""
+    mover = _mover(name, [f"loss.readout={readout}"])
+    result = mover.predict(WORLD, "move the left block onto the zorblax stack")
+    by_reference = readout == "most-probable"
     assert 0 <= result.source < 4 and 0 <= result.reference < 4
     assert len(result.source_probs) == len(result.reference_probs) == 4
     assert sum(result.source_probs) == pytest.approx(1, abs=1e-4)
     assert result.source == max(range(4), key=lambda i: result.source_probs[i])
     assert result.unknown_words == ["onto", "zorblax"]
     assert len(result.target) == len(result.offset) == 3
-    if name == "sampling":  # one interpretable reference block plus the offset
+    if by_reference:  # one interpretable reference block plus the offset
         expected = [WORLD[result.reference][k] + result.offset[k] for k in range(3)]
         assert result.target == pytest.approx(expected, abs=1e-5)
     else:  # E[R] + mu_o
@@ -46,7 +57,7 @@ def test_predict_on_a_hand_made_world(name):
     if name == "dual":
         assert len(result.source_word_weights) == len(result.words)
     assert type(result.target_mode) is str
-    assert result.target_mode == ("sampling" if name == "sampling" else "expectation")
+    assert result.target_mode == ("sampling" if by_reference else "expectation")
     json.dumps(result.to_dict())  # JSON-ready
 
 

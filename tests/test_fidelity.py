@@ -112,11 +112,12 @@ def test_every_readout_and_each_losss_own() -> None:
     for loss, readout in LOSS_READOUTS.items():
         torch.testing.assert_close(predicted_target(out, loss), TARGET_READOUTS[readout](out))
     assert set(TARGET_READOUTS) == set(TargetReadout) - {TargetReadout.AUTO}
-    sampling = load_config("sampling")
+    sampling = load_config("sampling", ["loss.readout=auto"])  # the loss's own: r* + mu_o
     assert readout_of(sampling.loss) == TargetReadout.MOST_PROBABLE
     assert readout_of(load_config("full").loss) == TargetReadout.EXPECTATION
-    chosen = load_config("sampling", ["loss.readout=expectation"])
+    chosen = load_config("sampling")  # the shipped config reads E[R] + mu_o (issue 13)
     assert readout_of(chosen.loss) == TargetReadout.EXPECTATION
+    assert readout_of(load_config("sampling-vanilla").loss) == TargetReadout.EXPECTATION
     expected = outputs_of(out, readout_of(chosen.loss))["target"]
     torch.testing.assert_close(expected, out.expected_target)
     assert not torch.allclose(expected, outputs_of(out, readout_of(sampling.loss))["target"])

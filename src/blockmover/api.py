@@ -17,10 +17,12 @@ import numpy as np
 import torch
 
 from blockmover import worlds
+from blockmover.config import TargetReadout
 from blockmover.constants import MAX_BLOCKS
 from blockmover.data import collate
 from blockmover.errors import InputError
 from blockmover.evaluate import load_runs
+from blockmover.model.output import readout_of
 from blockmover.predict import TrainedModel, predict
 
 __all__ = ["MAX_BLOCKS", "BlockMover", "DictPredictor", "Result", "check_world", "load"]
@@ -36,7 +38,8 @@ class Result:
     reference_probs: list[float]  # P(R = b_i | I)
     offset: list[float]  # mu_o, [x, y, z]
     target: list[float]  # where the source goes, [x, y, z]
-    target_mode: str  # "expectation": t = E[R] + mu_o; "sampling": t = reference + mu_o
+    target_mode: str  # "expectation": t = E[R] + mu_o; "sampling": t = reference + mu_o (the
+    # run's `loss.readout`)
     unknown_words: list[str]  # words the model never saw in training (read as <unk>)
     words: list[str]  # the instruction's tokens
     source_word_weights: list[float] | None = None  # dual attention: a_{source, t} over words
@@ -60,7 +63,9 @@ class BlockMover:
     def __init__(self, members: list[TrainedModel]):
         self.members = members
         self.vocab = members[0].vocab
-        self.target_mode = str(members[0].config.loss.target)  # a plain string in results
+        # The read-out names the mode (`loss.readout`; a sampling model may be read by E[R]).
+        readout = readout_of(members[0].config.loss)
+        self.target_mode = "expectation" if readout == TargetReadout.EXPECTATION else "sampling"
 
     def predict(self, world: list[list[float]], instruction: str) -> Result:
         return self.predict_many([world], [instruction])[0]

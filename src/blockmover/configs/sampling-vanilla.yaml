@@ -3,5 +3,8 @@ name: sampling-vanilla
 loss:
   target: sampling
   anneal: false
+  # The annealed model's read-out (sampling.yaml, issue 13), so that the footnote's comparison
+  # differs in the annealing alone.
+  readout: expectation
 train:
   epochs: 24  # as long as the annealed sampling model
