@@ -8,3 +8,10 @@ model:
   # (+1.1 [-1.2, +3.3] points, +0.04 [-0.03, +0.11]), a tie, which the rule written before the
   # runs gives to the paper's equation (README "Deviations and choices").
   last_hidden_context: paper
+train:
+  # Ours (issue 13): 40 epochs, not full's 20. One 256-unit state feeds every role and learns
+  # more slowly: on dev its best epochs were 12-19 of 20 (seeds 0-7), the mean still rising.
+  # Chosen on the scene-grouped k-fold inside train (4 folds, seed 0): 40 epochs against 20,
+  # source +2.6 points [+0.8, +4.5], target mean -0.02 [-0.08, +0.04] (README "The rows below
+  # the paper").
+  epochs: 40
