@@ -1,6 +1,7 @@
 """Training: `train(cfg, out_dir)` -> a run folder (section "Training Details").
 
-Adam (lr 1e-3) with weight decay on every parameter; gradient clipping on the LSTM parameters;
+Adam (lr 1e-3; torch's update through `optim.Adam`, which skips torch.optim's start-up cost)
+with weight decay on every parameter; gradient clipping on the LSTM parameters;
 training-set noise; joint loss L_src + L_tgt. After every epoch the model is scored on dev in one
 pass (the paper's metrics and `loss`, the training objective there), and the epoch with the best
 dev selection score is kept as `best.safetensors` (the test split is never read here). Each epoch
@@ -76,6 +77,7 @@ from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.metrics import compute_metrics
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.output import outputs_of, readout_of
+from blockmover.optim import Adam
 from blockmover.probes import synthetic_examples
 
 __all__ = [
@@ -405,7 +407,7 @@ def _train(
     model.to(device)
     criterion = Criterion(cfg.loss, model.sentence_dim).to(device)
     params = list(model.parameters()) + list(criterion.parameters())
-    optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    optimizer = Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     average = WeightAverage(model, cfg.train.average_from) if cfg.train.average_from else None
     parts = PART_SELECTION[PartSelection(cfg.train.part_selection)](model)
     choice = PartChoice(model, parts) if parts else None
@@ -546,7 +548,7 @@ def _gold(batch: Batch, cfg: Config) -> torch.Tensor | None:
 def _train_epoch(
     model: ModelFamily,
     criterion: Criterion,
-    optimizer: torch.optim.Optimizer,
+    optimizer: Adam,
     data: Batch,
     cfg: Config,
     stage: Stage,
@@ -627,7 +629,7 @@ def _restore(
     out_dir: Path,
     model: ModelFamily,
     criterion: Criterion,
-    optimizer: torch.optim.Optimizer,
+    optimizer: Adam,
     generator: torch.Generator,
     average: WeightAverage | None = None,
     choice: PartChoice | None = None,

@@ -1,0 +1,141 @@
+"""Adam, as torch.optim.Adam computes it, without torch.optim.Optimizer (issue 14: start-up).
+
+The paper trains with Adam (section "Training Details"). torch.optim.Adam's constructor
+(`Optimizer.add_param_group`, wrapped by `torch._disable_dynamo`) and its `step` import
+torch._dynamo, which took about 1 s of a trainer's start on the Xeon machine (README "Speed"):
+most of what a trainer spent between `import torch` and its first epoch. `Adam` below keeps the
+same state and makes the same call that `torch.optim.Adam.step` makes on a CPU,
+`torch.optim.adam.adam` (torch's own update, not a re-implementation), so its updates are
+bit-identical to torch.optim.Adam's (`tests/test_optim.py` compares them step by step), and its
+`state_dict` has torch.optim.Adam's layout, so the resume states of run folders written with
+torch.optim.Adam load into it and the other way round.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import torch
+from torch.optim.adam import adam as adam_update
+
+
+class Adam:
+    """One parameter group; betas, eps and L2 weight decay as torch.optim.Adam's defaults."""
+
+    def __init__(
+        self,
+        params: Iterable[torch.nn.Parameter],
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        self.params = list(params)
+        if not self.params:
+            raise ValueError("Adam got an empty parameter list")
+        self.group: dict[str, Any] = {
+            "lr": lr,
+            "betas": betas,
+            "eps": eps,
+            "weight_decay": weight_decay,
+            "amsgrad": False,
+            "maximize": False,
+            "foreach": None,
+            "capturable": False,
+            "differentiable": False,
+            "fused": None,
+            "decoupled_weight_decay": False,
+        }
+        # Per parameter index, created at its first gradient as torch.optim.Adam does.
+        self.state: dict[int, dict[str, torch.Tensor]] = {}
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for p in self.params:
+            if set_to_none:
+                p.grad = None
+            elif p.grad is not None:
+                p.grad.zero_()
+
+    @torch.no_grad()
+    def step(self) -> None:
+        """One update of every parameter that has a gradient (torch.optim.Adam.step on a CPU)."""
+        with_grad = [i for i, p in enumerate(self.params) if p.grad is not None]
+        for i in with_grad:
+            if i not in self.state:
+                p = self.params[i]
+                self.state[i] = {
+                    "step": torch.tensor(0.0, dtype=torch.float32),
+                    "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
+                    "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
+                }
+        params = [self.params[i] for i in with_grad]
+        group = self.group
+        beta1, beta2 = group["betas"]
+        adam_update(
+            params,
+            [p.grad for p in params],  # type: ignore[misc]
+            [self.state[i]["exp_avg"] for i in with_grad],
+            [self.state[i]["exp_avg_sq"] for i in with_grad],
+            [],
+            [self.state[i]["step"] for i in with_grad],
+            foreach=group["foreach"],
+            capturable=group["capturable"],
+            differentiable=group["differentiable"],
+            fused=group["fused"],
+            grad_scale=None,
+            found_inf=None,
+            has_complex=any(torch.is_complex(p) for p in params),
+            decoupled_weight_decay=group["decoupled_weight_decay"],
+            amsgrad=group["amsgrad"],
+            beta1=beta1,
+            beta2=beta2,
+            lr=group["lr"],
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            maximize=group["maximize"],
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        """torch.optim.Adam's layout: `state` by parameter index, one `param_groups` entry."""
+        return {
+            "state": {i: dict(s) for i, s in sorted(self.state.items())},
+            "param_groups": [{**self.group, "params": list(range(len(self.params)))}],
+        }
+
+    def load_state_dict(self, saved: dict[str, Any]) -> None:
+        """Load a state of this layout (from here or torch.optim.Adam); ValueError if it does
+        not fit these parameters."""
+        groups = saved.get("param_groups") if isinstance(saved, dict) else None
+        if not isinstance(groups, list) or len(groups) != 1:
+            raise ValueError("the optimizer state does not hold one parameter group")
+        indices = groups[0].get("params") if isinstance(groups[0], dict) else None
+        if not isinstance(indices, list) or len(indices) != len(self.params):
+            raise ValueError(
+                f"the optimizer state is for {len(indices or [])} tensors, "
+                f"this model has {len(self.params)}"
+            )
+        position = {index: n for n, index in enumerate(indices)}
+        state: dict[int, dict[str, torch.Tensor]] = {}
+        for index, entry in saved.get("state", {}).items():
+            if index not in position or not isinstance(entry, dict):
+                raise ValueError(f"the optimizer state names an unknown tensor {index!r}")
+            p = self.params[position[index]]
+            step = entry.get("step")
+            if not isinstance(step, torch.Tensor) or step.dim() != 0:
+                raise ValueError(f"the optimizer state of tensor {index} has no step count")
+            moments = {}
+            for key in ("exp_avg", "exp_avg_sq"):
+                value = entry.get(key)
+                if not isinstance(value, torch.Tensor) or value.shape != p.shape:
+                    raise ValueError(
+                        f"the optimizer state of tensor {index} has no {key} of shape "
+                        f"{tuple(p.shape)}"
+                    )
+                moments[key] = value.to(dtype=p.dtype, device=p.device)
+            state[position[index]] = {"step": step, **moments}
+        self.state = state
+        # As torch.optim.Adam does, the saved group's settings replace the constructor's.
+        for key in ("lr", "betas", "eps", "weight_decay"):
+            if key in groups[0]:
+                self.group[key] = groups[0][key]

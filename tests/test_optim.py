@@ -1,0 +1,92 @@
+"""blockmover.optim.Adam against torch.optim.Adam: the same updates bit for bit, each other's
+resume states, clear errors for a state that does not fit, and no torch._dynamo import."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from torch import nn
+
+from blockmover.optim import Adam
+
+
+def _model(seed: int = 0) -> nn.Module:
+    torch.manual_seed(seed)
+    return nn.Sequential(nn.Linear(5, 7), nn.Tanh(), nn.Linear(7, 3), nn.Linear(3, 2))
+
+
+def _steps(model: nn.Module, optimizer, steps: range, frozen_until: int = 3) -> None:
+    """Gradients from a fixed stream; the last layer gets none for its first steps (its state
+    then starts later, as torch.optim.Adam's does)."""
+    for step in steps:
+        generator = torch.Generator().manual_seed(100 + step)
+        x = torch.randn(4, 5, generator=generator)
+        hidden = model[2](model[1](model[0](x)))  # type: ignore[index]
+        out = model[3](hidden) if step >= frozen_until else hidden  # type: ignore[index]
+        optimizer.zero_grad(set_to_none=True)
+        out.pow(2).sum().backward()
+        optimizer.step()
+
+
+def _same(a: nn.Module, b: nn.Module) -> bool:
+    return all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("weight_decay", [0.0, 1e-2])
+def test_updates_are_torch_adams_bit_for_bit(weight_decay: float) -> None:
+    ours, theirs = _model(), _model()
+    _steps(ours, Adam(ours.parameters(), lr=1e-2, weight_decay=weight_decay), range(12))
+    reference = torch.optim.Adam(theirs.parameters(), lr=1e-2, weight_decay=weight_decay)
+    _steps(theirs, reference, range(12))
+    assert _same(ours, theirs)
+    assert not torch.equal(ours[0].weight, _model()[0].weight)  # it did train
+
+
+@pytest.mark.parametrize("first, second", [("ours", "torch"), ("torch", "ours")])
+def test_resume_states_cross_load(first: str, second: str) -> None:
+    make = {
+        "ours": lambda m: Adam(m.parameters(), lr=1e-2, weight_decay=1e-3),
+        "torch": lambda m: torch.optim.Adam(m.parameters(), lr=1e-2, weight_decay=1e-3),
+    }
+    straight = _model()
+    _steps(straight, make["torch"](straight), range(10))
+    resumed = _model()
+    optimizer = make[first](resumed)
+    _steps(resumed, optimizer, range(2))  # the last layer has no state yet
+    state = optimizer.state_dict()
+    copy = _model()
+    copy.load_state_dict(resumed.state_dict())
+    later = make[second](copy)
+    later.load_state_dict(state)
+    _steps(copy, later, range(2, 10))
+    assert _same(copy, straight)
+
+
+def test_a_state_that_does_not_fit_is_refused() -> None:
+    model = _model()
+    optimizer = Adam(model.parameters())
+    _steps(model, optimizer, range(4))
+    state = optimizer.state_dict()
+    other = Adam(nn.Linear(5, 7).parameters())
+    with pytest.raises(ValueError, match="for 6 tensors, this model has 2"):
+        other.load_state_dict(state)
+    state["state"][0]["exp_avg"] = torch.zeros(2, 2)
+    with pytest.raises(ValueError, match="exp_avg of shape"):
+        Adam(_model().parameters()).load_state_dict(state)
+    with pytest.raises(ValueError, match="one parameter group"):
+        Adam(_model().parameters()).load_state_dict({"state": {}, "param_groups": []})
+
+
+def test_training_with_it_does_not_import_torch_dynamo() -> None:
+    code = (
+        "import sys, torch\n"
+        "from blockmover.optim import Adam\n"
+        "m = torch.nn.Linear(3, 2); o = Adam(m.parameters())\n"
+        "m(torch.ones(1, 3)).sum().backward(); o.step(); o.zero_grad()\n"
+        "print('torch._dynamo' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"
