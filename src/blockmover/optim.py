@@ -69,12 +69,13 @@ class Adam:
                     "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
                     "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
                 }
-        params = [self.params[i] for i in with_grad]
+        params: list[torch.Tensor] = [self.params[i] for i in with_grad]
+        grads: list[torch.Tensor] = [p.grad for p in params if p.grad is not None]
         group = self.group
         beta1, beta2 = group["betas"]
         adam_update(
             params,
-            [p.grad for p in params],  # type: ignore[misc]
+            grads,
             [self.state[i]["exp_avg"] for i in with_grad],
             [self.state[i]["exp_avg_sq"] for i in with_grad],
             [],
