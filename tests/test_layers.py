@@ -22,7 +22,7 @@ ORDER = [
     ["data", "worlds", "probes"],
     ["features"],
     ["model"],  # the package and every module in it
-    ["losses", "metrics"],
+    ["losses", "metrics", "optim"],
     ["checkpoint"],
     ["train"],
     ["predict", "evaluate", "floors"],
