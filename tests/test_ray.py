@@ -95,7 +95,9 @@ def test_a_run_whose_node_is_removed_finishes_through_a_retry(
     node running the run is removed after its first epoch; Ray retries the task on the other
     node, it resumes from the folder, and the run ends as an uninterrupted run ends: the same
     metrics lines (bar timings) and the same best weights, bit for bit."""
-    settings = [*TINY, "train.epochs=4", "train.batch_size=128"]
+    # Enough epochs that the node goes while the run is still on it: a killed node's worker can
+    # outlive it for a moment, and a 4-epoch tiny run could end there before it dies.
+    settings = [*TINY, "train.epochs=16", "train.batch_size=128"]
     straight = tmp_path / "straight"
     train(load_config("full", [*settings, "seed=0", "train.threads=1"]), straight, data_dir)
     specs = plan_runs(["full"], 1, tmp_path / "runs", settings)
@@ -124,7 +126,7 @@ def test_a_run_whose_node_is_removed_finishes_through_a_retry(
     assert not driver.is_alive(), "train_runs did not return"
     report = result["report"]
     assert report.trained == ["full-0"] and not report.failed
-    assert epochs_then < 4  # removed mid-run
+    assert epochs_then < 16  # removed mid-run
     attempts = [line for line in (run / "train.log").read_text().splitlines() if "attempt" in line]
     assert len(attempts) == 2 and node_prefix not in attempts[1]  # retried on the other node
     assert _comparable(run) == _comparable(straight)
