@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch import nn
 
+from blockmover.config import AdamKernel
 from blockmover.optim import Adam
 
 
@@ -90,3 +91,13 @@ def test_training_with_it_does_not_import_torch_dynamo() -> None:
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "False"
+
+
+def test_the_fused_kernel_makes_the_same_update_up_to_rounding() -> None:
+    reference, fused = _model(), _model()
+    _steps(reference, Adam(reference.parameters(), lr=1e-2, weight_decay=1e-2), range(12))
+    optimizer = Adam(fused.parameters(), lr=1e-2, weight_decay=1e-2, kernel=AdamKernel.FUSED)
+    _steps(fused, optimizer, range(12))
+    for p, q in zip(reference.parameters(), fused.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    assert optimizer.state_dict()["param_groups"][0]["fused"] is True

@@ -12,6 +12,7 @@ from toys import forward, tiny_config, toy_batch
 
 from blockmover.config import (
     CHOICES,
+    AdamKernel,
     Attention,
     ClipScope,
     ConfigError,
@@ -36,6 +37,7 @@ from blockmover.losses import SOURCE_LOSSES, Criterion, Stage
 from blockmover.model import MODELS, build_model
 from blockmover.model.attention import ATTENTION, LAST_HIDDEN_CONTEXTS
 from blockmover.model.output import LOSS_READOUTS, TARGET_READOUTS
+from blockmover.optim import ADAM_KERNELS
 from blockmover.train import CLIP_SCOPES, PART_SELECTION, PRECISIONS, SELECTION
 
 CONFIGS = sorted(shipped_configs())
@@ -53,6 +55,7 @@ def test_every_choice_has_its_registry_entry():
         ClipScope: CLIP_SCOPES,
         PartSelection: PART_SELECTION,
         Precision: PRECISIONS,
+        AdamKernel: ADAM_KERNELS,
     }
     for kind, registry in registries.items():
         assert set(registry) == set(kind), kind.__name__

@@ -163,6 +163,14 @@ class Precision(Choice):
     # bfloat16 (fast where the CPU has AMX or AVX512-BF16), the model's outputs and the loss float32
 
 
+class AdamKernel(Choice):
+    """`train.adam_kernel`: which of torch's Adam kernels makes the update (`optim.ADAM_KERNELS`;
+    issue 14, beyond the paper). Both compute Adam's update; they differ only in float rounding."""
+
+    SINGLE_TENSOR = "single-tensor"  # torch.optim.Adam's choice on a CPU (the paper's tables)
+    FUSED = "fused"  # one pass over each tensor: several times faster, other rounding
+
+
 class SourceLoss(Choice):
     """`loss.source` (`losses.SOURCE_LOSSES`)."""
 
@@ -260,6 +268,7 @@ class TrainConfig:
     vocab_min_count: int = 1
     threads: int = 0  # 0: torch's default (all cores)
     precision: Precision = Precision.FP32  # ours (issue 14): bf16 autocast of the forward pass
+    adam_kernel: AdamKernel = AdamKernel.SINGLE_TENSOR  # ours (issue 14): torch's fused Adam?
     # Beyond the paper: probability of the left/right mirror augmentation (train.mirror_batch),
     # and templated instructions added per train world (probes.synthetic_examples).
     mirror: float = 0.0

@@ -19,9 +19,21 @@ from typing import Any
 import torch
 from torch.optim.adam import adam as adam_update
 
+from blockmover.config import AdamKernel
+
+ADAM_KERNELS: dict[AdamKernel, dict[str, bool | None]] = {
+    AdamKernel.SINGLE_TENSOR: {"foreach": None, "fused": None},  # torch's default on a CPU
+    AdamKernel.FUSED: {"foreach": False, "fused": True},
+}
+"""`train.adam_kernel` -> the kernel arguments of `torch.optim.adam.adam`. `single-tensor` is
+what torch.optim.Adam picks for CPU tensors (a loop of element-wise ops per tensor: about 7 ms
+a step for `full`'s 1.7M weights here, memory-bound); `fused` makes one pass over each tensor
+(about 1.2 ms), with float rounding that differs from it by ~1e-8 after a few steps."""
+
 
 class Adam:
-    """One parameter group; betas, eps and L2 weight decay as torch.optim.Adam's defaults."""
+    """One parameter group; betas, eps and L2 weight decay as torch.optim.Adam's defaults; the
+    update by torch's `kernel` (`ADAM_KERNELS`)."""
 
     def __init__(
         self,
@@ -30,6 +42,7 @@ class Adam:
         weight_decay: float = 0.0,
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
+        kernel: AdamKernel = AdamKernel.SINGLE_TENSOR,
     ) -> None:
         self.params = list(params)
         if not self.params:
@@ -41,10 +54,9 @@ class Adam:
             "weight_decay": weight_decay,
             "amsgrad": False,
             "maximize": False,
-            "foreach": None,
+            **ADAM_KERNELS[AdamKernel(kernel)],
             "capturable": False,
             "differentiable": False,
-            "fused": None,
             "decoupled_weight_decay": False,
         }
         # Per parameter index, created at its first gradient as torch.optim.Adam does.

@@ -49,6 +49,7 @@ from blockmover.checkpoint import (
     write_text,
 )
 from blockmover.config import (
+    AdamKernel,
     ClipScope,
     Config,
     GlobalNoise,
@@ -407,7 +408,9 @@ def _train(
     model.to(device)
     criterion = Criterion(cfg.loss, model.sentence_dim).to(device)
     params = list(model.parameters()) + list(criterion.parameters())
-    optimizer = Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    optimizer = Adam(
+        params, cfg.train.lr, cfg.train.weight_decay, kernel=AdamKernel(cfg.train.adam_kernel)
+    )
     average = WeightAverage(model, cfg.train.average_from) if cfg.train.average_from else None
     parts = PART_SELECTION[PartSelection(cfg.train.part_selection)](model)
     choice = PartChoice(model, parts) if parts else None
