@@ -26,9 +26,10 @@ ADAM_KERNELS: dict[AdamKernel, dict[str, bool | None]] = {
     AdamKernel.FUSED: {"foreach": False, "fused": True},
 }
 """`train.adam_kernel` -> the kernel arguments of `torch.optim.adam.adam`. `single-tensor` is
-what torch.optim.Adam picks for CPU tensors (a loop of element-wise ops per tensor: about 7 ms
-a step for `full`'s 1.7M weights here, memory-bound); `fused` makes one pass over each tensor
-(about 1.2 ms), with float rounding that differs from it by ~1e-8 after a few steps."""
+what torch.optim.Adam picks for CPU tensors (a loop of element-wise ops per tensor: 8.3-8.7 ms
+a step for `full`'s 1.7M weights on the Xeon machine, memory-bound); `fused` makes one pass over
+each tensor (1.3-1.4 ms), its parameters within ~1e-8 of the loop's after 40 steps
+(`benchmarks/adam_kernels.py`, README "Speed")."""
 
 
 class Adam:
