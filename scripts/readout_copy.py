@@ -10,13 +10,12 @@ Without `--folds` the runs are `PREFIX-S` for the seeds given.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+from types import SimpleNamespace
 
 from compare_runs import seeds_of
-from safetensors.torch import save_file
 
-from blockmover.checkpoint import BEST, load_weights
+from blockmover.checkpoint import BEST, load_weights, save_weights
 from blockmover.config import TargetReadout
 
 
@@ -38,8 +37,7 @@ def main() -> None:
             tensors, meta = load_weights(source / BEST)
             meta["config"]["loss"]["readout"] = args.readout
             target.mkdir(parents=True, exist_ok=True)
-            metadata = {key: json.dumps(value) for key, value in meta.items()}
-            save_file(tensors, str(target / BEST), metadata=metadata)
+            save_weights(target / BEST, SimpleNamespace(state_dict=tensors.copy), meta)
             print(target)
 
 

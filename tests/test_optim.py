@@ -79,6 +79,8 @@ def test_a_state_that_does_not_fit_is_refused() -> None:
         Adam(_model().parameters()).load_state_dict(state)
     with pytest.raises(ValueError, match="one parameter group"):
         Adam(_model().parameters()).load_state_dict({"state": {}, "param_groups": []})
+    with pytest.raises(ValueError, match="not a mapping"):  # a crafted file, not a traceback
+        Adam(_model().parameters()).load_state_dict({**state, "state": []})
 
 
 def test_training_with_it_does_not_import_torch_dynamo() -> None:

@@ -14,7 +14,7 @@ torch.optim.Adam load into it and the other way round.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch.optim.adam import adam as adam_update
@@ -83,7 +83,7 @@ class Adam:
                     "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
                 }
         params: list[torch.Tensor] = [self.params[i] for i in with_grad]
-        grads: list[torch.Tensor] = [p.grad for p in params if p.grad is not None]
+        grads = [cast(torch.Tensor, p.grad) for p in params]
         group = self.group
         beta1, beta2 = group["betas"]
         adam_update(
@@ -118,8 +118,8 @@ class Adam:
         }
 
     def load_state_dict(self, saved: dict[str, Any]) -> None:
-        """Load a state of this layout (from here or torch.optim.Adam); ValueError if it does
-        not fit these parameters."""
+        """Load the moments and step counts of a state of this layout (from here or
+        torch.optim.Adam); ValueError if it does not fit these parameters."""
         groups = saved.get("param_groups") if isinstance(saved, dict) else None
         if not isinstance(groups, list) or len(groups) != 1:
             raise ValueError("the optimizer state does not hold one parameter group")
@@ -129,9 +129,12 @@ class Adam:
                 f"the optimizer state is for {len(indices or [])} tensors, "
                 f"this model has {len(self.params)}"
             )
+        entries = saved.get("state", {})
+        if not isinstance(entries, dict):
+            raise ValueError("the optimizer state's `state` is not a mapping")
         position = {index: n for n, index in enumerate(indices)}
         state: dict[int, dict[str, torch.Tensor]] = {}
-        for index, entry in saved.get("state", {}).items():
+        for index, entry in entries.items():
             if index not in position or not isinstance(entry, dict):
                 raise ValueError(f"the optimizer state names an unknown tensor {index!r}")
             p = self.params[position[index]]
@@ -148,8 +151,6 @@ class Adam:
                     )
                 moments[key] = value.to(dtype=p.dtype, device=p.device)
             state[position[index]] = {"step": step, **moments}
+        # The settings (lr, betas, ...) stay the constructor's: a run resumes only with its own
+        # config (`train._resumable`), so a file's copy of them adds nothing to trust.
         self.state = state
-        # As torch.optim.Adam does, the saved group's settings replace the constructor's.
-        for key in ("lr", "betas", "eps", "weight_decay"):
-            if key in groups[0]:
-                self.group[key] = groups[0][key]
