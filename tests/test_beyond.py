@@ -169,6 +169,66 @@ def test_probes_answers_follow_from_the_geometry() -> None:
         assert np.linalg.norm(others - np.asarray(p.target), axis=1).min() > 0.5 * L
 
 
+def test_extended_grammar_describes_rows_and_the_boards_above_and_below() -> None:
+    from blockmover.config import SyntheticGrammar
+    from blockmover.probes import GRAMMARS
+
+    top, bottom = 3 * L, -3 * L
+    world = np.array(
+        [
+            [-3 * L, TABLE_Y, top],  # 0: the leftmost block of the top row
+            [0.0, TABLE_Y, top + 0.1 * L],
+            [3 * L, TABLE_Y, top],  # 2: the rightmost of the top row
+            [-2 * L, TABLE_Y, bottom],  # 3: the leftmost of the bottom row
+            [2.5 * L, TABLE_Y, bottom - 0.2 * L],  # 4: the rightmost of the bottom row
+        ]
+    )
+    grammar = GRAMMARS[SyntheticGrammar.EXTENDED]
+    probes = list(
+        probes_of_world("train", "toy", 0, world, np.random.default_rng(0), True, grammar)
+    )
+    sources = {p.kind.split("|")[0]: p.source for p in probes}
+    assert sources["left-top-row"] == 0 and sources["right-top-row"] == 2
+    assert sources["left-bottom-row"] == 3 and sources["right-bottom-row"] == 4
+    assert sources["left-second-top-row"] == 3  # two rows: the second from the top is the bottom
+    for p in probes:
+        src, rel, ref = p.kind.split("|")
+        reference = sources[ref]
+        offset = {"above": [0, 0, L], "below": [0, 0, -L], "on": [0, L, 0]}.get(rel)
+        if offset is not None:
+            assert np.allclose(p.target, world[reference] + offset, atol=1e-4), p.instruction
+        assert p.source != reference
+        others = np.delete(world, p.source, axis=0)
+        assert np.linalg.norm(others - np.asarray(p.target), axis=1).min() > 0.5 * L
+    assert {"above", "below", "left", "right", "on"} <= {p.kind.split("|")[1] for p in probes}
+    # Half a block between two blocks' z: which row each is in is unclear, so no row is named.
+    unclear = world.copy()
+    unclear[1, 2] = top - 0.5 * L
+    probes = probes_of_world("train", "toy", 0, unclear, np.random.default_rng(0), True, grammar)
+    assert not any("row" in p.kind for p in probes)
+
+
+def test_the_extended_grammar_keeps_every_base_phrasing_and_the_base_draws() -> None:
+    from blockmover.config import SyntheticGrammar
+    from blockmover.probes import GRAMMARS
+
+    base, extended = GRAMMARS[SyntheticGrammar.BASE], GRAMMARS[SyntheticGrammar.EXTENDED]
+    assert set(base.templates) <= set(extended.templates)
+    for mine, theirs in (
+        (base.descriptors, extended.descriptors),
+        (base.relations, extended.relations),
+    ):
+        for name, (phrases, _) in mine.items():
+            assert theirs[name][0][: len(phrases)] == phrases, name
+    world = np.array([[-4 * L, TABLE_Y, 0.0], [0.0, TABLE_Y, 3 * L], [4 * L, TABLE_Y, -4 * L]])
+    default = [
+        p.instruction
+        for p in probes_of_world("train", "t", 0, world, np.random.default_rng(3), False)
+    ]
+    named = probes_of_world("train", "t", 0, world, np.random.default_rng(3), False, base)
+    assert default == [p.instruction for p in named]  # base is the default grammar
+
+
 def test_drawn_probe_phrasings_are_one_rng_choice_per_draw_in_sentence_order() -> None:
     """`probes_of_world` draws every phrasing of a world in one rng.integers call (for the
     trainer's start-up); the synthetic sentences `best` trains on must stay the ones that

@@ -23,6 +23,7 @@ from blockmover.config import (
     Precision,
     Selection,
     SourceLoss,
+    SyntheticGrammar,
     TargetLoss,
     TargetReadout,
     config_from_dict,
@@ -38,6 +39,7 @@ from blockmover.model import MODELS, build_model
 from blockmover.model.attention import ATTENTION, LAST_HIDDEN_CONTEXTS
 from blockmover.model.output import LOSS_READOUTS, TARGET_READOUTS
 from blockmover.optim import ADAM_KERNELS
+from blockmover.probes import GRAMMARS
 from blockmover.train import CLIP_SCOPES, PART_SELECTION, PRECISIONS, SELECTION
 
 CONFIGS = sorted(shipped_configs())
@@ -56,6 +58,7 @@ def test_every_choice_has_its_registry_entry():
         PartSelection: PART_SELECTION,
         Precision: PRECISIONS,
         AdamKernel: ADAM_KERNELS,
+        SyntheticGrammar: GRAMMARS,
     }
     for kind, registry in registries.items():
         assert set(registry) == set(kind), kind.__name__

@@ -44,6 +44,7 @@ __all__ = [
     "Precision",
     "Selection",
     "SourceLoss",
+    "SyntheticGrammar",
     "TargetLoss",
     "TargetReadout",
     "TrainConfig",
@@ -171,6 +172,14 @@ class AdamKernel(Choice):
     FUSED = "fused"  # one pass over each tensor: several times faster, other rounding
 
 
+class SyntheticGrammar(Choice):
+    """`train.synthetic_grammar`: the templates, phrasings, descriptors and relations the
+    templated training sentences are drawn from (`probes.GRAMMARS`; beyond the paper)."""
+
+    BASE = "base"  # the probe set's grammar: 9 descriptors, left / right / on, 4 templates
+    EXTENDED = "extended"  # + more phrasings, third from an edge, rows, above / below, templates
+
+
 class SourceLoss(Choice):
     """`loss.source` (`losses.SOURCE_LOSSES`)."""
 
@@ -273,6 +282,7 @@ class TrainConfig:
     # and templated instructions added per train world (probes.synthetic_examples).
     mirror: float = 0.0
     synthetic: int = 0
+    synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE
     # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
     # weights scored, selected and saved are the running mean of the end-of-epoch weights
     # (stochastic weight averaging, Izmailov et al. 2018; `train.WeightAverage`).

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from blockmover.config import SyntheticGrammar
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Example
 
@@ -136,8 +137,147 @@ TEMPLATES = (
 )
 
 
+def _rows(world: np.ndarray) -> list[np.ndarray] | None:
+    """The table-level blocks grouped into rows along z, from the top of the board (+z) down:
+    (N,) bool masks. Consecutive blocks (in z) more than `MARGIN` apart start a new row; a gap
+    between a third of a block and `MARGIN` leaves membership unclear, and the world gets None."""
+    on_table = np.flatnonzero(world[:, 1] < BLOCK_LENGTH)
+    if len(on_table) < 2:
+        return None
+    order = on_table[np.argsort(-world[on_table, 2], kind="stable")]
+    gaps = -np.diff(world[order, 2]) / BLOCK_LENGTH  # (n - 1,) >= 0
+    if ((gaps > 1 / 3) & (gaps < MARGIN)).any():
+        return None
+    row_of = np.r_[0, np.cumsum(gaps >= MARGIN)]  # (n,) row number, 0 = the top row
+    rows = []
+    for r in range(row_of[-1] + 1):
+        mask = np.zeros(len(world), dtype=bool)
+        mask[order[row_of == r]] = True
+        rows.append(mask)
+    return rows
+
+
+def _in_row(row: int, from_top: bool, largest_x: bool):
+    """The leftmost (or rightmost) clear block of a row counted from the top (or bottom)."""
+
+    def describe(w: np.ndarray, c: np.ndarray) -> int | None:
+        rows = _rows(w)
+        if rows is None or len(rows) < 2 or row >= len(rows):
+            return None
+        mask = rows[row] if from_top else rows[-1 - row]
+        return _ranked(w[:, 0], c & mask, largest_x, rank=0)
+
+    return describe
+
+
+@dataclass(frozen=True)
+class Grammar:
+    """What templated instructions are made of: descriptors (name -> (phrasings, function(world,
+    candidates) -> index or None)), relations (name -> (phrasings, offset from the reference in
+    block lengths)) and templates with {s}, {r} and {t} slots."""
+
+    descriptors: dict
+    relations: dict
+    templates: tuple[str, ...]
+
+
+def _more(table: dict, extra: dict) -> dict:
+    """`table` with each entry's phrasings extended by `extra[name]` (a tuple of phrasings) or,
+    for a name not in `table`, `extra[name]` (a whole entry) added."""
+    merged = {name: (phrases + extra.get(name, ()), fn) for name, (phrases, fn) in table.items()}
+    merged.update({name: entry for name, entry in extra.items() if name not in table})
+    return merged
+
+
+_ROWS = {  # the leftmost / rightmost block of the top, bottom and second rows
+    f"{side}-{row_name}": (
+        tuple(
+            phrase.format(side=side, row=row_phrase)
+            for phrase in ("the {side}most block in {row}", "the {side}most block of {row}")
+            for row_phrase in row_phrases
+        ),
+        _in_row(rank, from_top, side == "right"),
+    )
+    for side in ("left", "right")
+    for row_name, row_phrases, rank, from_top in (
+        ("top-row", ("the top row", "the first row from the top"), 0, True),
+        ("bottom-row", ("the bottom row", "the first row from the bottom"), 0, False),
+        ("second-top-row", ("the second row from the top", "the second row"), 1, True),
+        ("second-bottom-row", ("the second row from the bottom",), 1, False),
+    )
+}
+EXTENDED = Grammar(
+    descriptors=_more(
+        DESCRIPTORS,
+        {
+            "leftmost": ("the far left block", "the left-most block", "the block farthest left"),
+            "rightmost": (
+                "the far right block",
+                "the right-most block",
+                "the block farthest right",
+            ),
+            "topmost": ("the block nearest the top", "the block furthest towards the top"),
+            "bottommost": (
+                "the block nearest the bottom",
+                "the block furthest towards the bottom",
+            ),
+            "centre": (
+                "the block nearest the center",
+                "the block closest to the center",
+                "the center block",
+                "the middle block",
+                "the block in the middle",
+            ),
+            "second-left": ("the 2nd block from the left",),
+            "second-right": ("the 2nd block from the right",),
+            "second-top": ("the 2nd block from the top", "the second topmost block"),
+            "second-bottom": ("the 2nd block from the bottom", "the second bottommost block"),
+            "third-left": (
+                ("the third block from the left", "the third leftmost block"),
+                _axis(0, False, 2),
+            ),
+            "third-right": (
+                ("the third block from the right", "the third rightmost block"),
+                _axis(0, True, 2),
+            ),
+            "third-top": (("the third block from the top",), _axis(2, True, 2)),
+            "third-bottom": (("the third block from the bottom",), _axis(2, False, 2)),
+            **_ROWS,
+        },
+    ),
+    # "above" / "below" are the board's +z / -z, as in the data: of the train moves whose target
+    # is one block from a block along z only, "above" is +z 38 times and -z 5, "below" -z 30 and
+    # +z 5 (README "Deviations and choices").
+    relations=_more(
+        RELATIONS,
+        {
+            "left": ("just left of", "immediately to the left of"),
+            "right": ("just right of", "immediately to the right of"),
+            "on": ("atop", "on top of", "stacked on"),
+            "above": (("above", "just above", "directly above"), np.array([0.0, 0.0, 1.0])),
+            "below": (("below", "just below", "directly below"), np.array([0.0, 0.0, -1.0])),
+        },
+    ),
+    templates=TEMPLATES
+    + (
+        "pick up {s} and place it {r} {t}",
+        "grab {s} and set it {r} {t}",
+        "slide {s} {r} {t}",
+        "move {s} so that it is {r} {t}",
+        "{s} goes {r} {t}",
+    ),
+)
+GRAMMARS = {
+    SyntheticGrammar.BASE: Grammar(DESCRIPTORS, RELATIONS, TEMPLATES),
+    SyntheticGrammar.EXTENDED: EXTENDED,
+}
+"""`train.synthetic_grammar` -> its Grammar. `base` is the shipped probe set's own."""
+
+_ORDINALS = ("the second", "the third", "the 2nd", "the 3rd")
+
+
 def _reference(phrase: str) -> str:
-    return phrase.replace(" block", " one", 1) if phrase.startswith("the second") else phrase
+    return phrase.replace(" block", " one", 1) if phrase.startswith(_ORDINALS) else phrase
 
 
 def probes_of_world(
@@ -147,16 +287,19 @@ def probes_of_world(
     world: np.ndarray,
     rng: np.random.Generator,
     canonical: bool = True,
+    grammar: Grammar = GRAMMARS[SyntheticGrammar.BASE],
 ) -> Iterator[Probe]:
     """Every unambiguous (source descriptor, relation, reference descriptor) probe of one world,
     with the source and the reference distinct and the target cell free. `canonical` uses each
-    descriptor's first phrasing and the first template; otherwise phrasings are drawn."""
+    descriptor's first phrasing and the first template; otherwise phrasings are drawn. The
+    descriptors, relations and templates are `grammar`'s."""
+    descriptors, relations, templates = grammar.descriptors, grammar.relations, grammar.templates
     candidates = _clear(world) & (world[:, 1] < BLOCK_LENGTH)  # (N,) clear, on the table
     # Each descriptor's block, and the rounded world, once per world (the trainer of `best`
     # builds 14,000 candidate probes before its first epoch).
-    described = {name: fn(world, candidates) for name, (_, fn) in DESCRIPTORS.items()}
+    described = {name: fn(world, candidates) for name, (_, fn) in descriptors.items()}
     rounded = np.round(world, 4).tolist()
-    offsets = np.stack([offset for _, offset in RELATIONS.values()]) * BLOCK_LENGTH  # (R, 3)
+    offsets = np.stack([offset for _, offset in relations.values()]) * BLOCK_LENGTH  # (R, 3)
     found = []  # (source descriptor, source, relation, reference descriptor, target)
     for src_name, source in described.items():
         if source is None:
@@ -168,14 +311,14 @@ def probes_of_world(
             targets = world[reference] + offsets  # (R, 3): one per relation
             gaps = np.linalg.norm(others[None] - targets[:, None], axis=-1).min(axis=1)  # (R,)
             rounded_targets = np.round(targets, 4).tolist()
-            for rel, target, gap in zip(RELATIONS, rounded_targets, gaps, strict=True):
+            for rel, target, gap in zip(relations, rounded_targets, gaps, strict=True):
                 if gap >= 0.6 * BLOCK_LENGTH:  # else the cell is taken
                     found.append((src_name, source, rel, ref_name, target))
     # Four phrasing draws per probe, in sentence order: template, source, relation, reference.
     # One rng.integers call over all of them is the stream that one rng.choice(options) per
     # draw gives (rng.choice draws rng.integers(len(options))), at a fraction of the cost.
     sizes = [
-        (len(TEMPLATES), len(DESCRIPTORS[s][0]), len(RELATIONS[r][0]), len(DESCRIPTORS[t][0]))
+        (len(templates), len(descriptors[s][0]), len(relations[r][0]), len(descriptors[t][0]))
         for s, _, r, t, _ in found
     ]
     draws = np.zeros((len(found), 4), dtype=np.int64)
@@ -184,10 +327,10 @@ def probes_of_world(
     for (src_name, source, rel, ref_name, target), (tpl, s, r, t) in zip(
         found, draws.tolist(), strict=True
     ):
-        text = TEMPLATES[tpl].format(
-            s=DESCRIPTORS[src_name][0][s],
-            r=RELATIONS[rel][0][r],
-            t=_reference(DESCRIPTORS[ref_name][0][t]),
+        text = templates[tpl].format(
+            s=descriptors[src_name][0][s],
+            r=relations[rel][0][r],
+            t=_reference(descriptors[ref_name][0][t]),
         )
         yield Probe(
             split=split,
@@ -206,15 +349,16 @@ def build_probes(
     per_world: int = 3,
     seed: int = 0,
     canonical: bool = True,
+    grammar: Grammar = GRAMMARS[SyntheticGrammar.BASE],
 ) -> list[Probe]:
-    """`per_world` probes drawn from each world's candidates, deterministically."""
+    """`per_world` probes drawn from each world's candidates (in `grammar`), deterministically."""
     if "test" in split_worlds:
         raise ValueError("probes are never built from test worlds")
     rng = np.random.default_rng(seed)
     probes = []
     for split, worlds in split_worlds.items():
         for scene, start, world in worlds:
-            candidates = list(probes_of_world(split, scene, start, world, rng, canonical))
+            candidates = list(probes_of_world(split, scene, start, world, rng, canonical, grammar))
             if candidates:
                 pick = rng.choice(len(candidates), min(per_world, len(candidates)), replace=False)
                 probes += [candidates[i] for i in sorted(pick)]
@@ -268,22 +412,26 @@ def score_probes(probes: list[Probe], predict_many: Callable) -> dict[str, float
         "source_acc": float(source.mean()),
         "target_mean": float(dist.mean()),
     }
-    for rel in RELATIONS:
-        rows = np.array([p.kind.split("|")[1] == rel for p in probes])
-        if rows.any():
-            scores[f"target_mean_{rel}"] = float(dist[rows].mean())
+    relations = np.array([p.kind.split("|")[1] for p in probes])
+    for rel in dict.fromkeys(relations.tolist()):  # in order of first appearance
+        scores[f"target_mean_{rel}"] = float(dist[relations == rel].mean())
     return scores
 
 
-def synthetic_examples(examples: list[Example], per_world: int, seed: int = 0) -> list[Example]:
-    """Templated training examples (beyond the paper): `per_world` probes with drawn phrasings in
-    each distinct start state of `examples` (train worlds only), as data.Example."""
+def synthetic_examples(
+    examples: list[Example],
+    per_world: int,
+    seed: int = 0,
+    grammar: SyntheticGrammar = SyntheticGrammar.BASE,
+) -> list[Example]:
+    """Templated training examples (beyond the paper): `per_world` probes of `grammar` with drawn
+    phrasings in each distinct start state of `examples` (train worlds only), as data.Example."""
     worlds, seen = [], set()
     for ex in examples:
         if (ex.scene, ex.start) not in seen:
             seen.add((ex.scene, ex.start))
             worlds.append((ex.scene, ex.start, ex.world))
-    probes = build_probes({"train": worlds}, per_world, seed, canonical=False)
+    probes = build_probes({"train": worlds}, per_world, seed, False, GRAMMARS[grammar])
     return [
         Example(
             f"synthetic:{p.scene}",

@@ -396,7 +396,9 @@ def _train(
         torch.set_num_threads(cfg.train.threads)
     train_examples, dev_examples = selection_splits(cfg, data_dir)
     if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in train worlds
-        train_examples = train_examples + synthetic_examples(train_examples, cfg.train.synthetic)
+        train_examples = train_examples + synthetic_examples(
+            train_examples, cfg.train.synthetic, grammar=cfg.train.synthetic_grammar
+        )
     vocab = Vocab.build([ex.instruction for ex in train_examples], cfg.train.vocab_min_count)
     train_batch = make_batch(train_examples, vocab)
     mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
