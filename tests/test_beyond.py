@@ -141,6 +141,35 @@ def test_relational_features_rank_blocks_and_count_columns() -> None:
     assert top.tolist() == [1.0, 0.0, 1.0, 1.0]
 
 
+def test_count_features_say_the_probes_second_from_an_edge() -> None:
+    from blockmover.features import COUNT_CLASSES, count_features
+    from blockmover.probes import _clear
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        n = int(rng.integers(4, 9))
+        world = np.c_[rng.uniform(-5, 5, n) * L, np.full(n, TABLE_Y), rng.uniform(-5, 5, n) * L]
+        world[-1] = world[0] + [
+            0.0,
+            L,
+            0.0,
+        ]  # a stack: block 0 is covered, the last is not on the table
+        padded = np.r_[world, np.zeros((2, 3))]  # two padding blocks
+        mask = torch.tensor([[True] * n + [False, False]])
+        feats = count_features(torch.tensor(padded[None]), mask)[0]  # (N + 2, 16)
+        assert feats[n:].abs().sum() == 0 and torch.all(feats[:n].sum(-1) == 4)
+        counts = feats[:n].view(n, 4, COUNT_CLASSES).argmax(-1).numpy()  # (n, 4): -x, +x, -z, +z
+        clear = _clear(world) & (world[:, 1] < L)
+        for i in range(n):
+            for d, (axis, sign) in enumerate(((0, -1), (0, 1), (2, -1), (2, 1))):
+                beyond = clear & (sign * (world[:, axis] - world[i, axis]) > 0.5 * L)
+                assert counts[i, d] == min(beyond.sum(), COUNT_CLASSES - 1)
+        for p in probes_of_world("train", "toy", 0, world, rng):
+            src = p.kind.split("|")[0]
+            if src in ("second-left", "leftmost"):
+                assert counts[p.source, 0] == (src == "second-left")
+
+
 def test_relational_features_ignore_padding() -> None:
     world = torch.tensor([[[-2 * L, TABLE_Y, 0.0], [2 * L, TABLE_Y, 0.0], [0.0, 0.0, 0.0]]])
     mask = torch.tensor([[True, True, False]])
@@ -350,3 +379,17 @@ def test_the_package_level_load_takes_no_argument_and_uses_the_shipped_weights()
     world = [[0.0, 0.1, 0.0], [0.3, 0.1, 0.0], [-0.3, 0.1, 0.2]]
     answer = blockmover.load().predict(world, "move the leftmost block to the right of the others")
     assert 0 <= answer.source < len(world) and len(answer.target) == 3
+
+
+def test_a_model_with_count_features_reads_them_and_trains_through_them() -> None:
+    from toys import forward, tiny_config, toy_batch
+
+    from blockmover.model import build_model
+
+    vocab, batch = toy_batch()
+    model = build_model(tiny_config("best", ["model.count_features=true"]).model, len(vocab))
+    plain = build_model(tiny_config("best").model, len(vocab))
+    linear = model.block_encoder.linear
+    assert linear.in_features == plain.block_encoder.linear.in_features + 16
+    forward(model, batch).source_logits.logsumexp(-1).sum().backward()
+    assert linear.weight.grad is not None and linear.weight.grad[:, -16:].abs().sum() > 0

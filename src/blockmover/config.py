@@ -230,6 +230,7 @@ class ModelConfig:
     relation_layers: int = 0  # layers of relation-aware attention over the blocks (relational.py)
     relation_heads: int = 4
     relational_features: bool = False  # ranks, level, column height, top flag, centre distance
+    count_features: bool = False  # clear table blocks beyond each block, 4 ways, one-hot 0-3+
     exclude_source: bool = (
         False  # P(R = b_i) weighed by 1 - P(S = b_i): the reference is another block
     )

@@ -98,6 +98,34 @@ def relational_features(world: torch.Tensor, block_mask: torch.Tensor) -> torch.
     return feats * block_mask[..., None]
 
 
+COUNT_FEATURES = 16
+COUNT_CLASSES = 4  # 0, 1, 2, 3 or more
+
+
+def count_features(world: torch.Tensor, block_mask: torch.Tensor) -> torch.Tensor:
+    """(B, N, 3) metres, (B, N) mask -> (B, N, 16): for "the second block from the left" (beyond
+    the paper, `model.count_features`). For each of the directions -x, +x, -z, +z (left, right,
+    bottom and top of the board), how many clear blocks on the table lie more than half a block
+    beyond the block that way, one-hot over 0, 1, 2 and 3 or more. Clear blocks on the table are
+    the blocks the probe set describes (`probes._clear`), so block i is "the second from the left"
+    of the probes exactly when its left count is 1 among them.
+    """
+    delta, plane = pairwise_offsets(world)  # (B, N, N, 3) b_j - b_i, (B, N, N)
+    pair = block_mask[:, None, :] & block_mask[:, :, None]  # (B, N, N)
+    column = (plane < 0.5) & pair  # (B, N, N), the block itself included
+    covered = (column & (delta[..., 1] > 0.5)).any(-1)  # (B, N): something on top
+    on_table = world[..., 1] < BLOCK_LENGTH  # (B, N)
+    clear = block_mask & on_table & ~covered  # (B, N)
+    counted = pair & clear[:, None, :]  # (B, N, N): b_j counts for b_i
+    beyond = torch.stack(
+        [delta[..., 0] < -0.5, delta[..., 0] > 0.5, delta[..., 2] < -0.5, delta[..., 2] > 0.5],
+        dim=-1,
+    )  # (B, N, N, 4)
+    counts = (beyond & counted[..., None]).sum(2).clamp(max=COUNT_CLASSES - 1)  # (B, N, 4)
+    one_hot = torch.nn.functional.one_hot(counts, COUNT_CLASSES).to(world.dtype)  # (B, N, 4, 4)
+    return one_hot.flatten(2) * block_mask[..., None]  # (B, N, 16)
+
+
 GOLD_OFFSETS = (
     (0.0, 1.0, 0.0),
     (1.0, 0.0, 0.0),

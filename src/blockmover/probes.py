@@ -273,6 +273,48 @@ GRAMMARS = {
 }
 """`train.synthetic_grammar` -> its Grammar. `base` is the shipped probe set's own."""
 
+PARAPHRASED = Grammar(
+    descriptors={
+        name: (phrases, DESCRIPTORS[name][1])
+        for name, phrases in {
+            "leftmost": ("the block that is furthest to the left", "the block on the extreme left"),
+            "rightmost": (
+                "the block that is furthest to the right",
+                "the block on the extreme right",
+            ),
+            "topmost": ("the block that is closest to the top", "the block at the very top"),
+            "bottommost": (
+                "the block that is closest to the bottom",
+                "the block at the very bottom",
+            ),
+            "centre": ("the block that is nearest the middle", "the centermost block"),
+            "second-left": ("the block second from the left",),
+            "second-right": ("the block second from the right",),
+            "second-top": ("the block second from the top",),
+            "second-bottom": ("the block second from the bottom",),
+        }.items()
+    },
+    relations={
+        name: (phrases, RELATIONS[name][1])
+        for name, phrases in {
+            "left": ("to the immediate left of", "on the left side of"),
+            "right": ("to the immediate right of", "on the right side of"),
+            "on": ("on the top of", "up on top of"),
+        }.items()
+    },
+    templates=(
+        "shift {s} {r} {t}",
+        "please put {s} {r} {t}",
+        "lift {s} and drop it {r} {t}",
+        "{s} should go {r} {t}",
+    ),
+)
+"""The base grammar's descriptors and relations in phrasings and templates that no training
+grammar holds: for `probes-paraphrased.jsonl`, which asks whether a model trained on templated
+sentences understands them phrased otherwise (as other people's probe sets will be). Never
+trained on."""
+PARAPHRASED_FILE = Path(__file__).with_name("probes-paraphrased.jsonl")
+
 _ORDINALS = ("the second", "the third", "the 2nd", "the 3rd")
 
 
@@ -369,8 +411,15 @@ SHIPPED = Path(__file__).with_name("probes.jsonl")
 """The probe set that ships with blockmover (3 probes per start state of train and dev)."""
 
 
-def build_probe_file(path: Path = SHIPPED, data_dir: str | Path | None = None) -> list[Probe]:
-    """Rebuild the shipped probe set from the train and dev scene files (never test)."""
+def build_probe_file(
+    path: Path = SHIPPED,
+    data_dir: str | Path | None = None,
+    grammar: Grammar = GRAMMARS[SyntheticGrammar.BASE],
+    per_world: int = 3,
+    canonical: bool = True,
+) -> list[Probe]:
+    """Rebuild a probe file from the train and dev scene files (never test): the shipped set by
+    default, `PARAPHRASED_FILE` with `grammar=PARAPHRASED, canonical=False`."""
     from blockmover.data import SPLIT_FILES, read_scenes
     from blockmover.download import data_file
 
@@ -382,7 +431,7 @@ def build_probe_file(path: Path = SHIPPED, data_dir: str | Path | None = None) -
             for scene in scenes
             for move in scene["notes"]
         ]
-    probes = build_probes(worlds, per_world=3)
+    probes = build_probes(worlds, per_world, canonical=canonical, grammar=grammar)
     write_probes(probes, path)
     return probes
 
@@ -446,5 +495,7 @@ def synthetic_examples(
     ]
 
 
-if __name__ == "__main__":  # python -m blockmover.probes: rebuild the shipped file
+if __name__ == "__main__":  # python -m blockmover.probes: rebuild the shipped files
     print(f"wrote {len(build_probe_file())} probes to {SHIPPED}")
+    paraphrased = build_probe_file(PARAPHRASED_FILE, grammar=PARAPHRASED, canonical=False)
+    print(f"wrote {len(paraphrased)} probes to {PARAPHRASED_FILE}")

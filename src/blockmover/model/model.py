@@ -23,9 +23,11 @@ from torch import nn
 from blockmover.config import ModelConfig
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.features import (
+    COUNT_FEATURES,
     FEATURE_SETS,
     RELATIONAL_FEATURES,
     block_features,
+    count_features,
     relational_features,
 )
 from blockmover.model.attention import ROLES, build_attention
@@ -39,7 +41,7 @@ class SourceTargetModel(nn.Module):
     """The paper's model for one attention kind and feature set.
 
     Beyond the paper, each off by default (README "Beyond the paper"): `relational_features`
-    appends seven features to f_{b_i}; `relation_layers` > 0 passes the block embeddings c_i
+    appends seven features to f_{b_i}, `count_features` sixteen more; `relation_layers` > 0 passes the block embeddings c_i
     through a RelationEncoder (blocks read the words and each other) before the bilinear scoring;
     `exclude_source` adds log(1 - P(S = b_i)) (no gradient into the source) to the reference
     logits, since a block is not placed against itself; `block_offset` gives each candidate
@@ -56,7 +58,9 @@ class SourceTargetModel(nn.Module):
             vocab_size, cfg.embedding_dim, cfg.hidden_dim, cfg.dropout
         )
         self.relational_features = cfg.relational_features
+        self.count_features = cfg.count_features
         extra = RELATIONAL_FEATURES if cfg.relational_features else 0
+        extra += COUNT_FEATURES if cfg.count_features else 0
         self.block_encoder = BlockEncoder(FEATURE_SETS[cfg.features] + extra, cfg.block_dim)
         self.relation: RelationEncoder | None = None
         if cfg.relation_layers > 0:
@@ -88,6 +92,8 @@ class SourceTargetModel(nn.Module):
         feats = feats * self.feature_scale  # (B, N, F)
         if self.relational_features:
             feats = torch.cat([feats, relational_features(world, block_mask)], -1)  # (B, N, F + 7)
+        if self.count_features:
+            feats = torch.cat([feats, count_features(world, block_mask)], -1)  # (B, N, F' + 16)
         blocks = self.block_encoder(feats)  # (B, N, C)
         if self.relation is not None:
             blocks = self.relation(blocks, block_mask, world, hidden, word_mask)  # (B, N, C)
