@@ -302,6 +302,22 @@ def test_shipped_probe_file_is_from_train_and_dev_worlds_only() -> None:
     assert {p.split for p in probes} == {"train", "dev"}
 
 
+def test_paraphrased_probes_ask_in_words_no_training_grammar_has() -> None:
+    from blockmover.probes import GRAMMARS, PARAPHRASED, PARAPHRASED_FILE, read_probes
+
+    for grammar in GRAMMARS.values():
+        assert not set(PARAPHRASED.templates) & set(grammar.templates)
+        for mine, theirs in (
+            (PARAPHRASED.descriptors, grammar.descriptors),
+            (PARAPHRASED.relations, grammar.relations),
+        ):
+            for name, (phrases, _) in mine.items():
+                assert not set(phrases) & set(theirs[name][0]), name
+    probes = read_probes(PARAPHRASED_FILE)
+    assert len(probes) > 500 and {p.split for p in probes} == {"train", "dev"}
+    assert {p.kind.split("|")[1] for p in probes} == set(PARAPHRASED.relations)
+
+
 @pytest.mark.slow
 def test_shipped_weights_reproduce_their_recorded_dev_metrics(data_dir) -> None:
     from blockmover.checkpoint import load_weights
@@ -347,6 +363,8 @@ def test_probe_command_scores_a_probe_file_with_the_shipped_weights(tmp_path) ->
     (tmp_path / "bad.jsonl").write_text("not json\n")
     bad = CliRunner().invoke(app, ["probe", "--file", str(tmp_path / "bad.jsonl")])
     assert bad.exit_code == 2 and "not a probe file" in bad.output
+    both = CliRunner().invoke(app, ["probe", "--file", str(path), "--paraphrased"])
+    assert both.exit_code == 2 and "not both" in both.output
 
 
 @pytest.mark.slow

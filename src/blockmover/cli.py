@@ -323,6 +323,14 @@ def probe(
         Path | None,
         typer.Option("--file", help="A probe JSONL file (default: the probe set shipped)."),
     ] = None,
+    paraphrased: Annotated[
+        bool,
+        typer.Option(
+            "--paraphrased",
+            help="The shipped paraphrased probe set instead: the same questions in phrasings "
+            "that no training grammar holds.",
+        ),
+    ] = False,
     device: Device = None,
 ) -> None:
     """Score run(s) on the probe set: templated instructions with answers from the geometry.
@@ -332,9 +340,11 @@ def probe(
     """
     from blockmover.api import BlockMover
     from blockmover.evaluate import load_runs
-    from blockmover.probes import SHIPPED, read_probes, score_probes
+    from blockmover.probes import PARAPHRASED_FILE, SHIPPED, read_probes, score_probes
 
-    path = file or SHIPPED
+    if file is not None and paraphrased:
+        raise InputError("give --file or --paraphrased, not both")
+    path = file or (PARAPHRASED_FILE if paraphrased else SHIPPED)
     try:
         probes = read_probes(path)
     except (OSError, ValueError, TypeError) as e:
