@@ -3,7 +3,8 @@
     python scripts/ship_weights.py RUNS/best-0
 
 The run must hold the shipped `best` config (its name aside: a run trained with the same
-settings through `--set` qualifies; the threads setting does not change the numbers). The
+settings through `--set` qualifies; its thread count may be any, though a run at another count
+rounds differently and is another run). The
 weights go to src/blockmover/weights/best/best.safetensors; their metadata carries the config,
 vocabulary, chosen epoch, the run's provenance and the dev metrics they score, which a test
 checks on every CI run.

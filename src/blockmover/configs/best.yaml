@@ -1,6 +1,7 @@
-# Beyond the paper: the full model plus the levers that helped on dev (README "Beyond the paper",
-# where every candidate's dev numbers are). Each key is one lever; all are off in the paper's
-# configs.
+# Beyond the paper: the full model plus the levers that helped on dev and on the k-fold inside
+# train (README "Beyond the paper", where every candidate's numbers are). Each key is one lever;
+# all are off in the paper's configs. `best` as first frozen (v1, whose test numbers the README
+# keeps) is this with train.synthetic=4 and train.synthetic_grammar=base.
 name: best
 model:
   relation_layers: 2  # blocks read the words and each other, with pairwise relations
@@ -11,4 +12,5 @@ loss:
   reference_weight: 1.0  # -log P(R in the blocks the target touches)
 train:
   mirror: 0.5  # left/right mirror augmentation
-  synthetic: 4  # templated instructions per train world
+  synthetic: 8  # templated instructions per train world
+  synthetic_grammar: extended  # drawn from the larger grammar: rows, third, above/below, more words
