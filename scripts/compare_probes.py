@@ -23,27 +23,16 @@ import numpy as np
 from compare_runs import seeds_of  # the same seed ranges
 
 from blockmover.api import load
-from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import load_split, split_folds
 from blockmover.metrics import bootstrap_moves
-from blockmover.probes import SHIPPED, Probe, read_probes
+from blockmover.probes import SHIPPED, Probe, probe_errors, read_probes
 from blockmover.tables import mean_std
 
 
 def errors_of(run: str, probes: list[Probe]) -> dict[str, np.ndarray]:
     """(P,) source correct and target distance (block lengths) of one run on `probes`."""
-    results = load(run).predict_many([p.world for p in probes], [p.instruction for p in probes])
-    return {
-        "source_correct": np.array(
-            [r.source == p.source for r, p in zip(results, probes, strict=True)]
-        ),
-        "target_error": np.array(
-            [
-                np.linalg.norm(np.subtract(r.target, p.target)) / BLOCK_LENGTH
-                for r, p in zip(results, probes, strict=True)
-            ]
-        ),
-    }
+    source, dist = probe_errors(probes, load(run).predict_many)
+    return {"source_correct": source, "target_error": dist}
 
 
 def main() -> None:

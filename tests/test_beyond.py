@@ -149,11 +149,8 @@ def test_count_features_say_the_probes_second_from_an_edge() -> None:
     for _ in range(20):
         n = int(rng.integers(4, 9))
         world = np.c_[rng.uniform(-5, 5, n) * L, np.full(n, TABLE_Y), rng.uniform(-5, 5, n) * L]
-        world[-1] = world[0] + [
-            0.0,
-            L,
-            0.0,
-        ]  # a stack: block 0 is covered, the last is not on the table
+        # A stack: block 0 is covered, and the last block is not on the table.
+        world[-1] = world[0] + [0.0, L, 0.0]
         padded = np.r_[world, np.zeros((2, 3))]  # two padding blocks
         mask = torch.tensor([[True] * n + [False, False]])
         feats = count_features(torch.tensor(padded[None]), mask)[0]  # (N + 2, 16)

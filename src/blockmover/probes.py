@@ -444,10 +444,10 @@ def read_probes(path: Path) -> list[Probe]:
     return [Probe(**json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
 
 
-def score_probes(probes: list[Probe], predict_many: Callable) -> dict[str, float]:
-    """Source accuracy and target mean distance (block lengths) of a predictor on the probes,
-    overall and per relation. `predict_many(worlds, instructions)` returns results with `.source`
-    and `.target` (the Python API's BlockMover.predict_many)."""
+def probe_errors(probes: list[Probe], predict_many: Callable) -> tuple[np.ndarray, np.ndarray]:
+    """(P,) whether each probe's source is right and (P,) its target distance (block lengths).
+    `predict_many(worlds, instructions)` returns results with `.source` and `.target` (the
+    Python API's BlockMover.predict_many)."""
     results = predict_many([p.world for p in probes], [p.instruction for p in probes])
     source = np.array([r.source == p.source for r, p in zip(results, probes, strict=True)])
     dist = np.array(
@@ -456,6 +456,13 @@ def score_probes(probes: list[Probe], predict_many: Callable) -> dict[str, float
             for r, p in zip(results, probes, strict=True)
         ]
     )
+    return source, dist
+
+
+def score_probes(probes: list[Probe], predict_many: Callable) -> dict[str, float]:
+    """Source accuracy and target mean distance (block lengths) of a predictor on the probes,
+    overall and per relation (`probe_errors`)."""
+    source, dist = probe_errors(probes, predict_many)
     scores = {
         "n": len(probes),
         "source_acc": float(source.mean()),

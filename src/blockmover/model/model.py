@@ -41,8 +41,9 @@ class SourceTargetModel(nn.Module):
     """The paper's model for one attention kind and feature set.
 
     Beyond the paper, each off by default (README "Beyond the paper"): `relational_features`
-    appends seven features to f_{b_i}, `count_features` sixteen more; `relation_layers` > 0 passes the block embeddings c_i
-    through a RelationEncoder (blocks read the words and each other) before the bilinear scoring;
+    appends seven features to f_{b_i}, `count_features` sixteen more; `relation_layers` > 0
+    passes the block embeddings c_i through a RelationEncoder (blocks read the words and each
+    other) before the bilinear scoring;
     `exclude_source` adds log(1 - P(S = b_i)) (no gradient into the source) to the reference
     logits, since a block is not placed against itself; `block_offset` gives each candidate
     reference its own offset o_i = W_2 sigmoid(W_1 s + V c_i + a_1) + a_2, so that mu_o = E[o_R]
