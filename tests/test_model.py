@@ -78,3 +78,37 @@ def test_a_subset_of_roles_gives_the_same_outputs_and_gradients(name, roles):
         torch.testing.assert_close(part_grads.get(pname, torch.zeros_like(grad)), grad)
     with pytest.raises(ValueError, match="roles"):
         model(*args, ("target",))
+
+
+def test_cnn_pooling_is_the_max_of_the_relu_bit_for_bit():
+    """h_CNN is ReLU(max over real words) with padding at -inf: the same values and gradients,
+    bit for bit, as the max over real words of ReLU with padding at 0, ties included (issue 14)."""
+    from blockmover.model.attention import CnnAttention
+
+    torch.manual_seed(0)
+    attention = CnnAttention(hidden_dim=8, block_dim=4, kernel_sizes=[3, 4, 5], filters=6)
+    hidden = torch.randn(5, 7, 8)
+    hidden[2] = 0.0  # every map of this row is its bias: ties across all its words
+    lengths = torch.tensor([7, 3, 5, 1, 6])
+    word_mask = torch.arange(7) < lengths[:, None]  # (B, L)
+    hidden = (hidden * word_mask[..., None]).requires_grad_()
+
+    def reference() -> torch.Tensor:
+        pooled = []
+        for conv in attention.convs:
+            maps = torch.relu(conv(hidden.transpose(1, 2)))[..., :7]
+            maps = maps.masked_fill(~word_mask[:, None, :], 0.0)
+            pooled.append(maps.amax(-1).view(5, 3, 6))
+        return torch.cat(pooled, -1)
+
+    def grads(out: torch.Tensor) -> list[torch.Tensor]:
+        attention.zero_grad()
+        hidden.grad = None
+        (out * torch.linspace(-1, 2, out.numel()).view_as(out)).sum().backward()
+        return [hidden.grad.clone(), *(p.grad.clone() for p in attention.convs.parameters())]
+
+    ours, theirs = attention.contexts(hidden, word_mask), reference()
+    assert torch.equal(ours, theirs)
+    assert (ours == 0).any() and (ours > 0).any()  # both sides of the ReLU are exercised
+    for a, b in zip(grads(attention.contexts(hidden, word_mask)), grads(reference()), strict=True):
+        assert torch.equal(a, b)

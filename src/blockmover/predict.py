@@ -23,7 +23,7 @@ import torch
 from blockmover.checkpoint import BEST, LAST, damaged_weights, load_weights, read_header
 from blockmover.config import Config, ConfigError, config_from_dict
 from blockmover.constants import BLOCK_LENGTH
-from blockmover.data import Batch, Vocab, length_sorted_chunks
+from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks
 from blockmover.errors import InputError, RunError
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.output import outputs_of, predicted_target, readout_of
@@ -167,7 +167,7 @@ COMBINES = ("mean", "median")
 
 
 def predict(
-    members: list[TrainedModel], batch: Batch, chunk: int = 128, combine: str = "mean"
+    members: list[TrainedModel], batch: Batch, chunk: int = CHUNK, combine: str = "mean"
 ) -> Prediction:
     """Predictions of one model or the ensemble of several, over a whole batch.
 

@@ -126,10 +126,18 @@ class CnnAttention(nn.Module):
     def contexts(
         self, hidden: torch.Tensor, word_mask: torch.Tensor, roles: tuple[str, ...] = ROLES
     ) -> torch.Tensor:
-        """(B, L, D) -> (B, roles, K * F): h_CNN for each of `roles`, from their filters only."""
+        """(B, L, D) -> (B, roles, K * F): h_CNN for each of `roles`, from their filters only.
+
+        max_t ReLU(m_t) over the real words is computed as ReLU(max_t m_t), padding set to -inf
+        in place: ReLU is monotone, so the values are the same bit for bit and so are the
+        gradients (ties split alike), with two fewer passes over the (B, roles * F, L) maps
+        (issue 14).
+        """
         batch, length, _ = hidden.shape
-        channels = hidden.transpose(1, 2)  # (B, D, L)
+        # Contiguous once here, not once inside each convolution.
+        channels = hidden.transpose(1, 2).contiguous()  # (B, D, L)
         rows = role_rows(roles, self.filters)
+        padding = ~word_mask[:, None, :]  # (B, 1, L)
         pooled = []
         for conv in cast("list[nn.Conv1d]", self.convs):
             if rows is None:
@@ -137,10 +145,10 @@ class CnnAttention(nn.Module):
             else:
                 bias = cast(torch.Tensor, conv.bias)  # every Conv1d here has a bias
                 maps = F.conv1d(channels, conv.weight[rows], bias[rows], padding=conv.padding)
-            maps = torch.relu(maps)[..., :length]  # (B, roles * F, L)
-            maps = maps.masked_fill(~word_mask[:, None, :], 0.0)  # ReLU >= 0: padding never wins
+            # The convolution keeps its input, not its output, for backward: in place is safe.
+            maps = maps[..., :length].masked_fill_(padding, float("-inf"))  # (B, roles * F, L)
             pooled.append(maps.amax(dim=-1).view(batch, len(roles), self.filters))
-        return torch.cat(pooled, dim=-1)  # (B, roles, K * F)
+        return torch.relu(torch.cat(pooled, dim=-1))  # (B, roles, K * F)
 
     def forward(
         self,
