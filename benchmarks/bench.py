@@ -5,6 +5,8 @@
 Prints one JSON object. Not a test: numbers depend on the machine and its load.
 With --run, inference is timed on that trained run, and `POST /api/predict` of the demo server
 is timed too (the real server on a loopback port); without it a freshly initialised model is used.
+`shipped` times one instruction at a time through `blockmover.load()` with no argument: the
+`best` weights inside the package, the model a user of the API gets.
 
 The floor (issue 14) is the FLOPs of the real, unpadded tokens divided by the rate this machine
 sustains on an LSTM-shaped fp32 product (32x512 @ 512x1024 `torch.mm`), measured in the same run
@@ -41,6 +43,7 @@ from blockmover.checkpoint import read_metrics
 from blockmover.config import Config, load_config
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Batch, Vocab, load_split, make_batch
+from blockmover.errors import BlockmoverError
 from blockmover.evaluate import load_runs
 from blockmover.features import gold_references
 from blockmover.losses import Criterion, annealing_schedule
@@ -216,16 +219,35 @@ def time_inference(members: list[TrainedModel]) -> dict:
         began = time.perf_counter()
         predict(members, batch)
         runs.append(time.perf_counter() - began)
-    mover = BlockMover(members)
-    single = examples[:100]
-    began = time.perf_counter()
-    for ex in single:
-        mover.predict(ex.world.tolist(), ex.instruction)
-    one_at_a_time = (time.perf_counter() - began) / len(single)
+    one_at_a_time = seconds_one_at_a_time(BlockMover(members), examples[:100])
     return {
         "test_instructions": len(examples),
         "batched_seconds_for_test_split": round(min(runs), 4),
         "batched_instructions_per_second": round(len(examples) / min(runs)),
+        "one_at_a_time_ms": round(1000 * one_at_a_time, 2),
+        "one_at_a_time_instructions_per_second": round(1 / one_at_a_time),
+    }
+
+
+def seconds_one_at_a_time(mover: BlockMover, examples: list) -> float:
+    """Mean seconds of `mover.predict(world, instruction)`, one instruction after another."""
+    began = time.perf_counter()
+    for ex in examples:
+        mover.predict(ex.world.tolist(), ex.instruction)
+    return (time.perf_counter() - began) / len(examples)
+
+
+def time_shipped() -> dict:
+    """The path a user of the API takes: `blockmover.load()` with no argument (the `best`
+    weights shipped in the package), one test instruction at a time."""
+    from blockmover.api import load
+
+    mover = load()
+    examples = load_split("test")[:100]
+    seconds_one_at_a_time(mover, examples[:10])  # warm up
+    one_at_a_time = seconds_one_at_a_time(mover, examples)
+    return {
+        "config": mover.members[0].config.name,
         "one_at_a_time_ms": round(1000 * one_at_a_time, 2),
         "one_at_a_time_instructions_per_second": round(1 / one_at_a_time),
     }
@@ -376,6 +398,10 @@ def main(argv: list[str] | None = None) -> dict:
     test_batch = make_batch(load_split("test"), members[0].vocab)
     seconds = report["inference"]["batched_seconds_for_test_split"]
     report["inference"].update(floor(inference_flops(members, test_batch), seconds, gflops))
+    try:
+        report["shipped"] = time_shipped()
+    except BlockmoverError as err:  # an older checkout may ship no weights
+        report["shipped"] = f"skipped: {err}"
     try:
         report["serve"] = time_server(members)
     except (

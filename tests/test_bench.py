@@ -113,6 +113,7 @@ def test_bench_json_has_the_keys_of_issue_14(data_dir, monkeypatch, capsys):
             "floor_seconds",
             "floor_ratio",
         ],
+        "shipped": ["one_at_a_time_ms"],
         "serve": ["serve_predict_ms_median", "serve_testclient_ms_median"],
         "startup": ["import_torch_seconds", "seconds_to_first_epoch"],
         "cli": ["help_seconds"],

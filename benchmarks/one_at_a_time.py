@@ -1,0 +1,41 @@
+"""One instruction at a time through the API, for head-to-head timings of two checkouts.
+
+    PYTHONPATH=SRC python benchmarks/one_at_a_time.py [RUN_DIR] [--passes 3] [--instructions 100]
+
+`blockmover.load(RUN_DIR).predict(world, instruction)` (no RUN_DIR: the shipped `best`
+weights) over the first test instructions, after ten to warm up; prints the best pass's
+milliseconds per instruction. One number a process, so that alternating processes of two
+codes compare them on the same drifting machine (README "Speed"). Not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import blockmover
+from blockmover.data import load_split
+
+
+def main(argv: list[str] | None = None) -> float:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", nargs="?", default=None, help="a run folder (default: shipped)")
+    parser.add_argument("--passes", type=int, default=3)
+    parser.add_argument("--instructions", type=int, default=100)
+    args = parser.parse_args(argv)
+    mover = blockmover.load(args.run)
+    examples = load_split("test")[: args.instructions]
+    for ex in examples[:10]:
+        mover.predict(ex.world.tolist(), ex.instruction)
+    best = float("inf")
+    for _ in range(args.passes):
+        began = time.perf_counter()
+        for ex in examples:
+            mover.predict(ex.world.tolist(), ex.instruction)
+        best = min(best, (time.perf_counter() - began) / len(examples))
+    print(round(1000 * best, 2))
+    return best
+
+
+if __name__ == "__main__":
+    main()
