@@ -24,6 +24,7 @@ from compare_runs import seeds_of  # the same seed ranges
 
 from blockmover.api import load
 from blockmover.data import load_split, split_folds
+from blockmover.errors import BlockmoverError
 from blockmover.metrics import bootstrap_moves
 from blockmover.probes import SHIPPED, Probe, probe_errors, read_probes
 from blockmover.tables import mean_std
@@ -94,4 +95,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except BlockmoverError as err:  # a missing or damaged run folder: its message, no traceback
+        raise SystemExit(f"error: {err}") from None

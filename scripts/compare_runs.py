@@ -24,6 +24,7 @@ import json
 import numpy as np
 
 from blockmover.data import Vocab, load_split, make_batch, split_folds
+from blockmover.errors import BlockmoverError
 from blockmover.features import gold_references
 from blockmover.metrics import bootstrap_moves, summarize
 from blockmover.tables import Scored, mean_std, run_errors
@@ -117,4 +118,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except BlockmoverError as err:  # a missing or damaged run folder: its message, no traceback
+        raise SystemExit(f"error: {err}") from None
