@@ -42,7 +42,7 @@ from blockmover.api import BlockMover, DictPredictor
 from blockmover.checkpoint import read_metrics
 from blockmover.config import Config, load_config
 from blockmover.constants import BLOCK_LENGTH
-from blockmover.data import Batch, Vocab, load_split, make_batch
+from blockmover.data import Batch, Example, Vocab, load_split, make_batch
 from blockmover.errors import BlockmoverError
 from blockmover.evaluate import load_runs
 from blockmover.features import gold_references
@@ -210,9 +210,8 @@ def time_training(config: str, epochs: int, overrides: list[str]) -> dict:
     }
 
 
-def time_inference(members: list[TrainedModel]) -> dict:
-    examples = load_split("test")
-    batch = make_batch(examples, members[0].vocab)
+def time_inference(members: list[TrainedModel], examples: list[Example], batch: Batch) -> dict:
+    """The test split batched (`batch`, made from `examples`), then 100 of it one at a time."""
     predict(members, batch)  # warm up
     runs = []
     for _ in range(5):
@@ -229,7 +228,7 @@ def time_inference(members: list[TrainedModel]) -> dict:
     }
 
 
-def seconds_one_at_a_time(mover: BlockMover, examples: list) -> float:
+def seconds_one_at_a_time(mover: BlockMover, examples: list[Example]) -> float:
     """Mean seconds of `mover.predict(world, instruction)`, one instruction after another."""
     began = time.perf_counter()
     for ex in examples:
@@ -237,13 +236,13 @@ def seconds_one_at_a_time(mover: BlockMover, examples: list) -> float:
     return (time.perf_counter() - began) / len(examples)
 
 
-def time_shipped() -> dict:
+def time_shipped(examples: list[Example]) -> dict:
     """The path a user of the API takes: `blockmover.load()` with no argument (the `best`
-    weights shipped in the package), one test instruction at a time."""
+    weights shipped in the package), one instruction at a time (100 of `examples`)."""
     from blockmover.api import load
 
     mover = load()
-    examples = load_split("test")[:100]
+    examples = examples[:100]
     seconds_one_at_a_time(mover, examples[:10])  # warm up
     one_at_a_time = seconds_one_at_a_time(mover, examples)
     return {
@@ -253,9 +252,9 @@ def time_shipped() -> dict:
     }
 
 
-def time_server(members: list[TrainedModel]) -> dict:
-    """`POST /api/predict` against the real server (uvicorn on a free loopback port, in a thread
-    of this process) over one kept-alive HTTP connection, as a browser page sends its requests;
+def time_server(members: list[TrainedModel], example: Example) -> dict:
+    """`POST /api/predict` of `example` against the real server (uvicorn on a free loopback port,
+    in a thread of this process) over one kept-alive HTTP connection, as a browser page sends its requests;
     and through Starlette's TestClient, which starts a thread and an event loop for every
     request (the harness's own cost, about 4 ms here: the number issue 14's baseline used)."""
     import http.client
@@ -267,7 +266,6 @@ def time_server(members: list[TrainedModel]) -> dict:
 
     from blockmover.serve import create_app
 
-    example = load_split("test")[0]
     app = create_app(DictPredictor(BlockMover(members)))
     body = {"world": example.world.tolist(), "instruction": example.instruction}
     with socket.socket() as probe:
@@ -394,16 +392,17 @@ def main(argv: list[str] | None = None) -> dict:
         vocab = Vocab.build([ex.instruction for ex in load_split("train")])
         model = build_model(cfg.model, len(vocab)).eval()
         members = [TrainedModel(Path(), cfg, vocab, model, -1)]
-    report["inference"] = time_inference(members)
-    test_batch = make_batch(load_split("test"), members[0].vocab)
+    test = load_split("test")  # loaded and batched once for every timing below
+    test_batch = make_batch(test, members[0].vocab)
+    report["inference"] = time_inference(members, test, test_batch)
     seconds = report["inference"]["batched_seconds_for_test_split"]
     report["inference"].update(floor(inference_flops(members, test_batch), seconds, gflops))
     try:
-        report["shipped"] = time_shipped()
+        report["shipped"] = time_shipped(test)
     except BlockmoverError as err:  # an older checkout may ship no weights
         report["shipped"] = f"skipped: {err}"
     try:
-        report["serve"] = time_server(members)
+        report["serve"] = time_server(members, test[0])
     except (
         ImportError,
         RuntimeError,

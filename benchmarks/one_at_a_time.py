@@ -11,7 +11,8 @@ codes compare them on the same drifting machine (README "Speed"). Not a test.
 from __future__ import annotations
 
 import argparse
-import time
+
+from bench import seconds_one_at_a_time  # the loop bench.py times, one pass
 
 import blockmover
 from blockmover.data import load_split
@@ -25,14 +26,8 @@ def main(argv: list[str] | None = None) -> float:
     args = parser.parse_args(argv)
     mover = blockmover.load(args.run)
     examples = load_split("test")[: args.instructions]
-    for ex in examples[:10]:
-        mover.predict(ex.world.tolist(), ex.instruction)
-    best = float("inf")
-    for _ in range(args.passes):
-        began = time.perf_counter()
-        for ex in examples:
-            mover.predict(ex.world.tolist(), ex.instruction)
-        best = min(best, (time.perf_counter() - began) / len(examples))
+    seconds_one_at_a_time(mover, examples[:10])  # warm up
+    best = min(seconds_one_at_a_time(mover, examples) for _ in range(args.passes))
     print(round(1000 * best, 2))
     return best
 

@@ -20,11 +20,10 @@ import json
 from pathlib import Path
 
 import numpy as np
-from compare_runs import seeds_of  # the same seed ranges
+from compare_runs import run, seeds_of  # the same seed ranges and entry point
 
 from blockmover.api import load
 from blockmover.data import load_split, split_folds
-from blockmover.errors import BlockmoverError
 from blockmover.metrics import bootstrap_moves
 from blockmover.probes import SHIPPED, Probe, probe_errors, read_probes
 from blockmover.tables import mean_std
@@ -95,7 +94,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except BlockmoverError as err:  # a missing or damaged run folder: its message, no traceback
-        raise SystemExit(f"error: {err}") from None
+    run(main)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 
 import numpy as np
 
@@ -117,8 +118,14 @@ def main() -> None:
     print(json.dumps(report, indent=1))
 
 
-if __name__ == "__main__":
+def run(script_main: Callable[[], None]) -> None:
+    """A comparison script's entry point: a missing or damaged run folder exits with its
+    message, not a traceback (compare_probes.py shares it)."""
     try:
-        main()
-    except BlockmoverError as err:  # a missing or damaged run folder: its message, no traceback
+        script_main()
+    except BlockmoverError as err:
         raise SystemExit(f"error: {err}") from None
+
+
+if __name__ == "__main__":
+    run(main)

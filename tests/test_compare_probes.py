@@ -9,6 +9,7 @@ import sys
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from conftest import REPO
 
 from blockmover.constants import BLOCK_LENGTH
@@ -67,3 +68,15 @@ def test_kfold_runs_answer_their_held_out_worlds_and_the_difference_is_b_minus_a
     source, target = report["b_minus_a"]["source_acc"], report["b_minus_a"]["target_mean"]
     assert source[0] == 1.0 and source[1] == [1.0, 1.0]
     assert np.isclose(target[0], -1.0) and np.allclose(target[2], [-1.0, -1.0])
+
+
+def test_a_missing_run_folder_exits_with_its_message(tmp_path, monkeypatch) -> None:
+    """The comparison scripts' entry point (`compare_runs.run`): the RunError's message as the
+    exit message, no traceback."""
+    missing = tmp_path / "nothing"
+    monkeypatch.setattr(sys, "argv", ["compare_probes.py", str(missing), str(missing)])
+    with pytest.raises(SystemExit) as exit_:
+        compare_probes.run(compare_probes.main)
+    message = str(exit_.value.code)
+    assert message.startswith("error: ") and f"{missing}-0 is not a trained run" in message
+    assert "blockmover train --out" in message
