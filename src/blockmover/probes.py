@@ -273,10 +273,16 @@ GRAMMARS = {
 }
 """`train.synthetic_grammar` -> its Grammar. `base` is the shipped probe set's own."""
 
+
+def _rephrased(table: dict, phrasings: dict) -> dict:
+    """`table`'s entries named in `phrasings`, each with its phrasings replaced by those given."""
+    return {name: (phrases, table[name][1]) for name, phrases in phrasings.items()}
+
+
 PARAPHRASED = Grammar(
-    descriptors={
-        name: (phrases, DESCRIPTORS[name][1])
-        for name, phrases in {
+    descriptors=_rephrased(
+        DESCRIPTORS,
+        {
             "leftmost": ("the block that is furthest to the left", "the block on the extreme left"),
             "rightmost": (
                 "the block that is furthest to the right",
@@ -292,16 +298,16 @@ PARAPHRASED = Grammar(
             "second-right": ("the block second from the right",),
             "second-top": ("the block second from the top",),
             "second-bottom": ("the block second from the bottom",),
-        }.items()
-    },
-    relations={
-        name: (phrases, RELATIONS[name][1])
-        for name, phrases in {
+        },
+    ),
+    relations=_rephrased(
+        RELATIONS,
+        {
             "left": ("to the immediate left of", "on the left side of"),
             "right": ("to the immediate right of", "on the right side of"),
             "on": ("on the top of", "up on top of"),
-        }.items()
-    },
+        },
+    ),
     templates=(
         "shift {s} {r} {t}",
         "please put {s} {r} {t}",
