@@ -145,7 +145,12 @@ def training_flops(cfg: Config, data_dir: str | None = None) -> int:
     if cfg.train.synthetic > 0:
         from blockmover.probes import synthetic_examples
 
-        train_examples = train_examples + synthetic_examples(train_examples, cfg.train.synthetic)
+        # The config's grammar where it has one (an older checkout's configs have none).
+        grammar = getattr(cfg.train, "synthetic_grammar", None)
+        kwargs = {"grammar": grammar} if grammar is not None else {}
+        train_examples = train_examples + synthetic_examples(
+            train_examples, cfg.train.synthetic, **kwargs
+        )
     vocab = Vocab.build([ex.instruction for ex in train_examples])
     model = build_model(cfg.model, len(vocab))
     criterion = Criterion(cfg.loss, model.sentence_dim)
