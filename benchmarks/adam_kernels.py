@@ -25,27 +25,48 @@ from blockmover.optim import Adam
 VOCABULARY = 900  # about the train vocabulary's size
 
 
+FOREACH = "foreach"  # not a config choice: torch's foreach kernel, measured beside them
+
+
 def time_kernels(config: str, steps: int) -> dict:
+    """Median milliseconds a step of each kernel, alternating step by step, and how far each
+    kernel's parameters end from the single-tensor loop's. `foreach` is torch's foreach kernel
+    on the single-tensor settings: on a CPU a C++ loop over the same per-tensor kernels, so its
+    parameters should equal the loop's bit for bit (`foreach_identical`)."""
     torch.manual_seed(0)
     model = build_model(load_config(config).model, VOCABULARY)
     gradients = [[torch.randn_like(p) for p in model.parameters()] for _ in range(4)]
-    copies = {k: [p.detach().clone() for p in model.parameters()] for k in AdamKernel}
-    optimizers = {k: Adam(copies[k], 1e-3, 1e-6, kernel=k) for k in AdamKernel}
-    times: dict[AdamKernel, list[float]] = {k: [] for k in AdamKernel}
+    kernels: list[AdamKernel | str] = [*AdamKernel, FOREACH]
+    copies = {k: [p.detach().clone() for p in model.parameters()] for k in kernels}
+    optimizers = {
+        k: Adam(copies[k], 1e-3, 1e-6, kernel=AdamKernel.SINGLE_TENSOR if k == FOREACH else k)
+        for k in kernels
+    }
+    optimizers[FOREACH].group["foreach"] = True
+    times: dict[AdamKernel | str, list[float]] = {k: [] for k in kernels}
     for step in range(steps):
-        for kernel in AdamKernel:
+        for kernel in kernels:
             for p, g in zip(copies[kernel], gradients[step % 4], strict=True):
                 p.grad = g
             began = time.perf_counter()
             optimizers[kernel].step()
             times[kernel].append(time.perf_counter() - began)
-    single, fused = copies[AdamKernel.SINGLE_TENSOR], copies[AdamKernel.FUSED]
+    single = copies[AdamKernel.SINGLE_TENSOR]
+
+    def largest_difference(kernel: AdamKernel | str) -> float:
+        pairs = zip(single, copies[kernel], strict=True)
+        return max((a - b).abs().max().item() for a, b in pairs)
+
     return {
         "parameters": sum(p.numel() for p in single),
         "tensors": len(single),
-        **{f"{k.value}_ms": round(1000 * statistics.median(times[k]), 3) for k in AdamKernel},
-        "max_abs_difference": max(
-            (a - b).abs().max().item() for a, b in zip(single, fused, strict=True)
+        **{
+            f"{getattr(k, 'value', k)}_ms": round(1000 * statistics.median(times[k]), 3)
+            for k in kernels
+        },
+        "max_abs_difference": largest_difference(AdamKernel.FUSED),
+        "foreach_identical": all(
+            torch.equal(a, b) for a, b in zip(single, copies[FOREACH], strict=True)
         ),
     }
 

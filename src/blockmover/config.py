@@ -168,7 +168,7 @@ class AdamKernel(Choice):
     """`train.adam_kernel`: which of torch's Adam kernels makes the update (`optim.ADAM_KERNELS`;
     issue 14, beyond the paper). Both compute Adam's update; they differ only in float rounding."""
 
-    SINGLE_TENSOR = "single-tensor"  # torch.optim.Adam's choice on a CPU (the paper's tables)
+    SINGLE_TENSOR = "single-tensor"  # torch.optim.Adam's numbers on a CPU (the paper's tables)
     FUSED = "fused"  # one pass over each tensor: several times faster, other rounding
 
 

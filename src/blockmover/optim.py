@@ -22,14 +22,21 @@ from torch.optim.adam import adam as adam_update
 from blockmover.config import AdamKernel
 
 ADAM_KERNELS: dict[AdamKernel, dict[str, bool | None]] = {
-    AdamKernel.SINGLE_TENSOR: {"foreach": None, "fused": None},  # torch's default on a CPU
+    AdamKernel.SINGLE_TENSOR: {"foreach": True, "fused": None},
     AdamKernel.FUSED: {"foreach": False, "fused": True},
 }
-"""`train.adam_kernel` -> the kernel arguments of `torch.optim.adam.adam`. `single-tensor` is
-what torch.optim.Adam picks for CPU tensors (a loop of element-wise ops per tensor: 8.3-8.7 ms
-a step for `full`'s 1.7M weights on the Xeon machine, memory-bound); `fused` makes one pass over
-each tensor (1.3-1.4 ms), its parameters within ~1e-8 of the loop's after 40 steps
-(`benchmarks/adam_kernels.py`, README "Speed")."""
+"""`train.adam_kernel` -> the kernel arguments of `torch.optim.adam.adam`.
+
+`single-tensor` gives the numbers of what torch.optim.Adam picks for CPU tensors, the
+single-tensor loop (a Python loop of element-wise ops per tensor, memory-bound). It makes them
+with torch's foreach kernel, which on a CPU runs the same per-tensor kernels in a C++ loop. The
+parameters are the same bit for bit (`tests/test_optim.py`), and a step is 0.4-0.7 ms faster for
+`full`'s 18 tensors and 1.3-1.5 ms for `best`'s 73 (3.1-3.3 against 3.6-3.9 ms; 4.5-4.7 against
+6.0-6.2 ms; `benchmarks/adam_kernels.py`, README "Speed", sixth stop). In whole epochs of
+`best` that is below the machine's drift.
+
+`fused` makes one pass over each tensor (1.1-1.8 ms a step), its parameters within ~3e-8 of the
+loop's after 40 steps."""
 
 
 class Adam:
