@@ -4,9 +4,11 @@ The paper trains with Adam (section "Training Details"). torch.optim.Adam's cons
 (`Optimizer.add_param_group`, wrapped by `torch._disable_dynamo`) and its `step` import
 torch._dynamo, which took about 1 s of a trainer's start on the Xeon machine (README "Speed"):
 most of what a trainer spent between `import torch` and its first epoch. `Adam` below keeps the
-same state and makes the same call that `torch.optim.Adam.step` makes on a CPU,
-`torch.optim.adam.adam` (torch's own update, not a re-implementation), so its updates are
-bit-identical to torch.optim.Adam's (`tests/test_optim.py` compares them step by step), and its
+same state and makes the call that `torch.optim.Adam.step` makes, `torch.optim.adam.adam`
+(torch's own update, not a re-implementation), with torch's foreach kernel where torch.optim.Adam
+would loop over the tensors in Python (`ADAM_KERNELS`: the same per-tensor kernels), so its
+updates are bit-identical to torch.optim.Adam's on a CPU (`tests/test_optim.py` compares them
+step by step), and its
 `state_dict` has torch.optim.Adam's layout, so the resume states of run folders written with
 torch.optim.Adam load into it and the other way round.
 """
