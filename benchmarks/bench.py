@@ -6,7 +6,8 @@ Prints one JSON object. Not a test: numbers depend on the machine and its load.
 With --run, inference is timed on that trained run, and `POST /api/predict` of the demo server
 is timed too (the real server on a loopback port); without it a freshly initialised model is used.
 `shipped` times one instruction at a time through `blockmover.load()` with no argument: the
-`best` weights inside the package, the model a user of the API gets.
+`best` weights inside the package, the model a user of the API gets. `cli.predict_one_seconds` is
+a whole `blockmover predict --world docs/world.json --instruction ...` process with those weights.
 
 The floor (issue 14) is the FLOPs of the real, unpadded tokens divided by the rate this machine
 sustains on an LSTM-shaped fp32 product (32x512 @ 512x1024 `torch.mm`), measured in the same run
@@ -24,6 +25,7 @@ was made.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import subprocess
@@ -355,10 +357,19 @@ def time_startup(config: str, overrides: list[str], repeats: int) -> dict:
     }
 
 
-def time_help(repeats: int) -> dict:
+WORLD = Path(__file__).resolve().parents[1] / "docs" / "world.json"
+
+
+def time_cli(repeats: int) -> dict:
+    """`blockmover --help`, and `blockmover predict` of one instruction with the shipped weights:
+    a process from launch to its answer (import, load, predict)."""
     script = Path(sys.executable).with_name("blockmover")
     command = [str(script)] if script.exists() else [sys.executable, "-m", "blockmover.cli"]
-    return {"help_seconds": round(_wall([*command, "--help"], repeats), 3)}
+    timings = {"help_seconds": round(_wall([*command, "--help"], repeats), 3)}
+    predict = [*command, "predict", "--world", str(WORLD), "--instruction", "move the left block"]
+    with contextlib.suppress(subprocess.CalledProcessError):  # an older checkout ships none
+        timings["predict_one_seconds"] = round(_wall(predict, repeats), 3)
+    return timings
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -414,7 +425,7 @@ def main(argv: list[str] | None = None) -> dict:
     ) as err:  # starlette's test client raises RuntimeError without httpx
         report["serve"] = f"skipped (install the test extras for it): {err}"
     report["startup"] = time_startup(args.config, args.overrides, args.repeats)
-    report["cli"] = time_help(args.repeats)
+    report["cli"] = time_cli(args.repeats)
     print(json.dumps(report, indent=2))
     return report
 

@@ -120,3 +120,19 @@ def test_server_with_the_real_model():
     ):
         response = client.post("/api/predict", json=bad)
         assert 400 <= response.status_code < 500 and "error" in response.json()
+
+
+def test_loading_and_predicting_do_not_import_torch_dynamo() -> None:
+    """`blockmover.load()` builds a shape skeleton on the meta device; nn.Embedding's `normal_`
+    there would import torch._dynamo (about 1 s) unless `predict._ShapesOnly` skips it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, blockmover\n"
+        "model = blockmover.load()\n"
+        "model.predict([[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.0]], 'move the left block')\n"
+        "print('torch._dynamo' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"

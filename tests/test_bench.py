@@ -116,7 +116,7 @@ def test_bench_json_has_the_keys_of_issue_14(data_dir, monkeypatch, capsys):
         "shipped": ["one_at_a_time_ms"],
         "serve": ["serve_predict_ms_median", "serve_testclient_ms_median"],
         "startup": ["import_torch_seconds", "seconds_to_first_epoch"],
-        "cli": ["help_seconds"],
+        "cli": ["help_seconds", "predict_one_seconds"],
     }
     for section, names in keys.items():
         for name in names:

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
+from torch.overrides import TorchFunctionMode
 
 from blockmover.checkpoint import BEST, LAST, damaged_weights, load_weights, read_header
 from blockmover.config import Config, ConfigError, config_from_dict
@@ -80,7 +82,7 @@ def load_run(
     cfg, vocab, epoch = _metadata(path, meta)
     # The config's shapes against the tensors' before anything is allocated: the skeleton is
     # built on the meta device, which holds shapes only.
-    with torch.device("meta"):
+    with torch.device("meta"), _ShapesOnly():
         skeleton = build_model(cfg.model, len(vocab))
     expected = {k: tuple(v.shape) for k, v in skeleton.state_dict().items()}
     _check_shapes(path, expected, shapes)
@@ -93,6 +95,23 @@ def load_run(
     model.to(device)
     model.eval()
     return TrainedModel(run_dir, cfg, vocab, model, epoch)
+
+
+class _ShapesOnly(TorchFunctionMode):
+    """Skips `normal_` (nn.Embedding's initialiser) while a skeleton is built on the meta device.
+
+    On meta tensors `normal_` runs through torch._refs, whose first use imports torch._dynamo:
+    about 1 s of `blockmover.load()` on the Xeon machine, more than the rest of loading. A
+    skeleton's values are never read, and meta tensors draw no random numbers, so nothing else
+    changes."""
+
+    def __torch_function__(
+        self, func: Any, types: Any, args: tuple = (), kwargs: dict | None = None
+    ) -> Any:
+        kwargs = kwargs or {}
+        if func in (nn.init.normal_, torch.Tensor.normal_):
+            return args[0] if args else kwargs["tensor"]  # the tensor, left as it is
+        return func(*args, **kwargs)
 
 
 def _metadata(path: Path, meta: dict[str, Any]) -> tuple[Config, Vocab, int]:
