@@ -215,6 +215,25 @@ def test_console_script_help():
     assert result.returncode == 0 and "train" in result.stdout and "evaluate" in result.stdout
 
 
+def test_python_dash_m_blockmover_runs_the_commands():
+    result = subprocess.run(
+        [sys.executable, "-m", "blockmover", "--help"], capture_output=True, text=True
+    )
+    assert result.returncode == 0 and "Usage: blockmover" in result.stdout
+
+
+def test_render_without_a_run_folder_uses_the_shipped_weights(tmp_path):
+    world = tmp_path / "world.json"
+    world.write_text(json.dumps([[-0.3, 0.0762, 0.4], [0.25, 0.0762, 0.4]]))
+    out = tmp_path / "mine.png"
+    args = ["render", "--world", str(world), "--instruction", "move the left block", "-o", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    curves = runner.invoke(app, ["render", "--curves", "-o", str(tmp_path / "c.svg")])
+    assert curves.exit_code == 2 and "give its run folder" in curves.output
+
+
 def test_render_examples_and_curves(tiny_run, data_dir, tmp_path):
     common = [str(tiny_run), "--split", "dev", "--data-dir", str(data_dir)]
     one = runner.invoke(app, ["render", *common, "--index", "3", "-o", str(tmp_path / "a.png")])

@@ -545,9 +545,7 @@ def sweep_command(
 @app.command()
 @_user_errors
 def render(
-    run_dirs: Annotated[
-        list[Path], typer.Argument(help="Run folder(s); several mean their ensemble.")
-    ],
+    run_dirs: RunDirs = None,
     output: Annotated[
         Path,
         typer.Option(
@@ -583,6 +581,8 @@ def render(
     if curves:
         from blockmover.checkpoint import read_metrics
 
+        if not run_dirs:
+            raise InputError("--curves draws a run's metrics log: give its run folder")
         rows = read_metrics(run_dirs[0])
         if not rows:
             raise InputError(f"{run_dirs[0]} has no metrics.jsonl yet; train it first")
