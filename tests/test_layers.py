@@ -30,6 +30,7 @@ ORDER = [
     ["viz"],
     ["cluster"],  # Ray: joining or starting it, the shared-folder check, the lock wait
     ["cli", "api", "serve", "runner", "sweep"],  # serve: serve.app and serve.schemas too
+    ["__main__"],  # `python -m blockmover`: runs cli
 ]
 LAYERS = {f"blockmover.{name}": layer for layer, names in enumerate(ORDER) for name in names}
 

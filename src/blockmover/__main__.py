@@ -2,4 +2,5 @@
 
 from blockmover.cli import app
 
-app(prog_name="blockmover")
+if __name__ == "__main__":
+    app(prog_name="blockmover")
