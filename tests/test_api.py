@@ -6,7 +6,7 @@ import json
 
 import pytest
 import torch
-from toys import SENTENCES, tiny_config
+from toys import SENTENCES, imports_torch_dynamo, tiny_config
 
 from blockmover.api import BlockMover, DictPredictor, check_world
 from blockmover.data import Vocab
@@ -124,15 +124,10 @@ def test_server_with_the_real_model():
 
 def test_loading_and_predicting_do_not_import_torch_dynamo() -> None:
     """`blockmover.load()` builds a shape skeleton on the meta device; nn.Embedding's `normal_`
-    there would import torch._dynamo (about 1 s) unless `predict._ShapesOnly` skips it."""
-    import subprocess
-    import sys
-
+    there would import torch._dynamo unless `predict._ShapesOnly` skips it."""
     code = (
-        "import sys, blockmover\n"
+        "import blockmover\n"
         "model = blockmover.load()\n"
         "model.predict([[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.0]], 'move the left block')\n"
-        "print('torch._dynamo' in sys.modules)\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "False"
+    assert not imports_torch_dynamo(code)

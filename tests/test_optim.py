@@ -3,12 +3,10 @@ resume states, clear errors for a state that does not fit, and no torch._dynamo 
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 import torch
 from torch import nn
+from toys import imports_torch_dynamo
 
 from blockmover.config import AdamKernel
 from blockmover.optim import Adam
@@ -85,14 +83,12 @@ def test_a_state_that_does_not_fit_is_refused() -> None:
 
 def test_training_with_it_does_not_import_torch_dynamo() -> None:
     code = (
-        "import sys, torch\n"
+        "import torch\n"
         "from blockmover.optim import Adam\n"
         "m = torch.nn.Linear(3, 2); o = Adam(m.parameters())\n"
         "m(torch.ones(1, 3)).sum().backward(); o.step(); o.zero_grad()\n"
-        "print('torch._dynamo' in sys.modules)\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "False"
+    assert not imports_torch_dynamo(code)
 
 
 def test_the_fused_kernel_makes_the_same_update_up_to_rounding() -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 
 from blockmover.config import Config, load_config
@@ -50,3 +53,11 @@ def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0):
 def forward(model, batch):
     """Run a model on a Batch."""
     return model(batch.words, batch.lengths, batch.world, batch.block_mask)
+
+
+def imports_torch_dynamo(code: str) -> bool:
+    """Whether running `code` in a fresh interpreter leaves torch._dynamo imported (about 1 s
+    of start-up on the Xeon machine)."""
+    code += "\nimport sys\nprint('torch._dynamo' in sys.modules)\n"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return done.stdout.strip().splitlines()[-1] == "True"
