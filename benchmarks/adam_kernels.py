@@ -25,24 +25,25 @@ from blockmover.optim import Adam
 VOCABULARY = 900  # about the train vocabulary's size
 
 
-FOREACH = "foreach"  # not a config choice: torch's foreach kernel, measured beside them
+LOOP = "loop"  # not a config choice: torch.optim.Adam's Python loop on a CPU, measured beside them
 
 
 def time_kernels(config: str, steps: int) -> dict:
     """Median milliseconds a step of each kernel, alternating step by step, and how far each
-    kernel's parameters end from the single-tensor loop's. `foreach` is torch's foreach kernel
-    on the single-tensor settings: on a CPU a C++ loop over the same per-tensor kernels, so its
-    parameters should equal the loop's bit for bit (`foreach_identical`)."""
+    kernel's parameters end from `single-tensor`'s. `loop` is what torch.optim.Adam runs for CPU
+    tensors, a Python loop of per-tensor kernels; `single-tensor` makes the same numbers with
+    torch's foreach kernel (`optim.ADAM_KERNELS`), so the two should be equal bit for bit
+    (`loop_identical`)."""
     torch.manual_seed(0)
     model = build_model(load_config(config).model, VOCABULARY)
     gradients = [[torch.randn_like(p) for p in model.parameters()] for _ in range(4)]
-    kernels: list[AdamKernel | str] = [*AdamKernel, FOREACH]
+    kernels: list[AdamKernel | str] = [*AdamKernel, LOOP]
     copies = {k: [p.detach().clone() for p in model.parameters()] for k in kernels}
     optimizers = {
-        k: Adam(copies[k], 1e-3, 1e-6, kernel=AdamKernel.SINGLE_TENSOR if k == FOREACH else k)
+        k: Adam(copies[k], 1e-3, 1e-6, kernel=AdamKernel.SINGLE_TENSOR if k == LOOP else k)
         for k in kernels
     }
-    optimizers[FOREACH].group["foreach"] = True
+    optimizers[LOOP].group["foreach"] = False
     times: dict[AdamKernel | str, list[float]] = {k: [] for k in kernels}
     for step in range(steps):
         for kernel in kernels:
@@ -65,9 +66,7 @@ def time_kernels(config: str, steps: int) -> dict:
             for k in kernels
         },
         "max_abs_difference": largest_difference(AdamKernel.FUSED),
-        "foreach_identical": all(
-            torch.equal(a, b) for a, b in zip(single, copies[FOREACH], strict=True)
-        ),
+        "loop_identical": all(torch.equal(a, b) for a, b in zip(single, copies[LOOP], strict=True)),
     }
 
 

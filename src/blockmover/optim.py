@@ -32,10 +32,9 @@ ADAM_KERNELS: dict[AdamKernel, dict[str, bool | None]] = {
 `single-tensor` gives the numbers of what torch.optim.Adam picks for CPU tensors, the
 single-tensor loop (a Python loop of element-wise ops per tensor, memory-bound). It makes them
 with torch's foreach kernel, which on a CPU runs the same per-tensor kernels in a C++ loop. The
-parameters are the same bit for bit (`tests/test_optim.py`), and a step is 0.4-0.7 ms faster for
-`full`'s 18 tensors and 1.3-1.5 ms for `best`'s 73 (3.1-3.3 against 3.6-3.9 ms; 4.5-4.7 against
-6.0-6.2 ms; `benchmarks/adam_kernels.py`, README "Speed", sixth stop). In whole epochs of
-`best` that is below the machine's drift.
+parameters are the same bit for bit (`tests/test_optim.py`), and a step is 0.3-1.5 ms faster for
+`full`'s 18 tensors and `best`'s 73 (`benchmarks/adam_kernels.py`, whose `loop` is the Python
+loop; README "Speed", sixth stop). In whole epochs of `best` that is below the machine's drift.
 
 `fused` makes one pass over each tensor (1.1-1.8 ms a step), its parameters within ~3e-8 of the
 loop's after 40 steps."""
