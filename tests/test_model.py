@@ -62,7 +62,7 @@ def test_a_subset_of_roles_gives_the_same_outputs_and_gradients(name, roles):
 
     def outputs_and_grads(asked):
         model.zero_grad()
-        out = model(*args, asked)
+        out = model(*args, roles=asked)
         kept = [getattr(out, f) for role in roles for f in fields[role]]
         sum(t.square().sum() for t in kept).backward()
         grads = {n: p.grad for n, p in model.named_parameters() if p.grad is not None}
@@ -77,7 +77,7 @@ def test_a_subset_of_roles_gives_the_same_outputs_and_gradients(name, roles):
     for pname, grad in whole_grads.items():
         torch.testing.assert_close(part_grads.get(pname, torch.zeros_like(grad)), grad)
     with pytest.raises(ValueError, match="roles"):
-        model(*args, ("target",))
+        model(*args, roles=("target",))
 
 
 def test_cnn_pooling_is_the_max_of_the_relu_bit_for_bit():

@@ -52,7 +52,7 @@ def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0):
 
 def forward(model, batch):
     """Run a model on a Batch."""
-    return model(batch.words, batch.lengths, batch.world, batch.block_mask)
+    return model(batch.words, batch.lengths, batch.world, batch.block_mask, batch.labels)
 
 
 def imports_torch_dynamo(code: str) -> bool:

@@ -48,6 +48,7 @@ __all__ = [
     "TargetLoss",
     "TargetReadout",
     "TrainConfig",
+    "TrainData",
     "config_from_dict",
     "check_ranges",
     "config_to_dict",
@@ -180,6 +181,15 @@ class SyntheticGrammar(Choice):
     EXTENDED = "extended"  # + more phrasings, third from an edge, rows, above / below, templates
 
 
+class TrainData(Choice):
+    """`train.data`: which half of the Bisk et al. release a run trains on (`data.TRAIN_DATASETS`;
+    beyond the paper, which reads the blank half only)."""
+
+    BLANK = "blank"  # the paper's 10 blank blocks; dev (or the k-fold) selects
+    LABELED = "labeled"  # digit and logo blocks, single-block moves; labeled dev selects
+    BOTH = "both"  # both in one run; blank dev (or the blank k-fold) selects
+
+
 class SourceLoss(Choice):
     """`loss.source` (`losses.SOURCE_LOSSES`)."""
 
@@ -235,6 +245,7 @@ class ModelConfig:
         False  # P(R = b_i) weighed by 1 - P(S = b_i): the reference is another block
     )
     block_offset: bool = False  # the offset MLP also reads each candidate reference block
+    block_labels: bool = False  # a labeled block reads its label's words and where they occur
     # last-hidden only (README "Deviations and choices"; issue 13 compares the two):
     last_hidden_context: LastHiddenContext = LastHiddenContext.TANH
 
@@ -284,6 +295,7 @@ class TrainConfig:
     mirror: float = 0.0
     synthetic: int = 0
     synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE
+    data: TrainData = TrainData.BLANK  # beyond the paper: the blank data, the labeled, or both
     # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
     # weights scored, selected and saved are the running mean of the end-of-epoch weights
     # (stochastic weight averaging, Izmailov et al. 2018; `train.WeightAverage`).

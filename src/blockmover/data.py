@@ -1,9 +1,16 @@
-"""The Bisk et al. (2016) blank blocks data: scenes -> examples -> padded tensors.
+"""The Bisk et al. (2016) blocks data: scenes -> examples -> padded tensors.
 
 Paper section "Dataset". Each scene file line holds a sequence of world states; each move
 (`start` -> `finish`) has 9 instructions. One example is one instruction with the world before the
 move, the source block (the block whose position changes most: in `final_13` a second block also
 drops by one level) and the target (the source's position after the move).
+
+Two datasets of the same release (`DATASETS`): `blank`, the paper's 10 identical blank blocks,
+and `labeled`, worlds of 8-20 blocks that carry digits or logos (`block_labels`). Of the labeled
+moves only the single-block ones (type A0) are examples: an A1/A2 move shifts 2-7 blocks between
+two states under several sentences at once, which is no single source and target. The labeled
+worlds stand on the table at y = 0.1 m (the blank: 0.0762); they are kept in the data's metres, as
+the model reads every height relative to the blocks it places against.
 
 Coordinates stay in metres here; the model works in block lengths (see `features.py`).
 """
@@ -20,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from blockmover.config import Config
+from blockmover.config import Config, TrainData
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.download import data_file
 from blockmover.errors import DataError
@@ -28,9 +35,12 @@ from blockmover.errors import DataError
 __all__ = [
     "BLOCK_LENGTH",
     "CHUNK",
+    "DATASETS",
+    "LOGOS",
     "Batch",
     "Example",
     "Vocab",
+    "block_labels",
     "collate",
     "length_sorted_chunks",
     "load_split",
@@ -45,7 +55,50 @@ SPLIT_FILES = {
     "dev": "devset_blank.json.gz",
     "test": "testset_blank.json.gz",
 }
+LABELED_SPLIT_FILES = {
+    "train": "trainset.json.gz",
+    "dev": "devset.json.gz",
+    "test": "testset.json.gz",
+}
+DATASETS: dict[str, dict[str, str]] = {"blank": SPLIT_FILES, "labeled": LABELED_SPLIT_FILES}
+"""Dataset name -> split -> file: `blank` (the paper's) and `labeled` (digits and logos)."""
 PAD, UNK = 0, 1
+
+LOGOS = (
+    "adidas",
+    "bmw",
+    "burger king",
+    "coca cola",
+    "esso",
+    "heineken",
+    "hp",
+    "mcdonalds",
+    "mercedes benz",
+    "nvidia",
+    "pepsi",
+    "shell",
+    "sri",
+    "starbucks",
+    "stella artois",
+    "target",
+    "texaco",
+    "toyota",
+    "twitter",
+    "ups",
+)
+"""The logo blocks' labels, in the order of the blocks (alphabetical, as the release's images)."""
+
+
+def block_labels(decoration: str | None, blocks: int) -> tuple[str, ...] | None:
+    """The label of each block of a world of the labeled data: block i carries the i-th digit
+    (`1`..`20`) or logo (`LOGOS`), in worlds of fewer than 20 blocks too (the first label a
+    sentence names is the moved block in 93-96% of the A0 sentences either way); None for blank
+    blocks."""
+    if decoration == "digit":
+        return tuple(str(i + 1) for i in range(blocks))
+    if decoration == "logo":
+        return LOGOS[:blocks]
+    return None
 
 
 @dataclass(frozen=True)
@@ -59,6 +112,7 @@ class Example:
     world: np.ndarray
     source: int
     target: np.ndarray
+    labels: tuple[str, ...] | None = None  # one per block (labeled data), None for blank blocks
 
     @property
     def key(self) -> tuple[str, int, int]:
@@ -75,10 +129,14 @@ def read_scenes(path: Path) -> list[dict]:
 
 
 def scene_examples(scene: dict) -> list[Example]:
-    """All examples of one scene, in file order."""
+    """All examples of one scene, in file order: every instruction of its single-block (A0)
+    moves, the only kind the blank data has."""
     states = [np.asarray(s, dtype=np.float64) for s in scene["states"]]
+    labels = block_labels(scene.get("decoration"), len(states[0]))
     examples = []
     for move in scene["notes"]:
+        if move.get("type", "A0") != "A0":
+            continue
         before, after = states[move["start"]], states[move["finish"]]
         displacement = np.linalg.norm(after - before, axis=1)  # (n_blocks,)
         source = int(np.argmax(displacement))
@@ -92,16 +150,23 @@ def scene_examples(scene: dict) -> list[Example]:
                     world=before,
                     source=source,
                     target=after[source].copy(),
+                    labels=labels,
                 )
             )
     return examples
 
 
-def load_split(split: str, data_dir: str | Path | None = None) -> list[Example]:
-    """Examples of `train`, `dev` or `test` (2493 / 360 / 720 instructions)."""
-    if split not in SPLIT_FILES:
-        raise DataError(f"unknown split '{split}': use one of {', '.join(SPLIT_FILES)}")
-    path = data_file(SPLIT_FILES[split], data_dir)
+def load_split(
+    split: str, data_dir: str | Path | None = None, dataset: str = "blank"
+) -> list[Example]:
+    """Examples of `train`, `dev` or `test` of a dataset: blank 2493 / 360 / 720 instructions,
+    labeled (A0 moves) 11871 / 1719 / 3177."""
+    if dataset not in DATASETS:
+        raise DataError(f"unknown dataset '{dataset}': use one of {', '.join(DATASETS)}")
+    files = DATASETS[dataset]
+    if split not in files:
+        raise DataError(f"unknown split '{split}': use one of {', '.join(files)}")
+    path = data_file(files[split], data_dir)
     return [ex for scene in read_scenes(path) for ex in scene_examples(scene)]
 
 
@@ -126,15 +191,32 @@ def split_folds(
     ]
 
 
+TRAIN_DATASETS: dict[TrainData, tuple[str, tuple[str, ...]]] = {
+    TrainData.BLANK: ("blank", ("blank",)),
+    TrainData.LABELED: ("labeled", ("labeled",)),
+    TrainData.BOTH: ("blank", ("blank", "labeled")),
+}
+"""`train.data` -> (the dataset whose dev split, or k-fold, selects the epoch, the datasets
+trained on). `both` mixes the two in one run and selects on the blank task, the harder one; the
+labeled worlds, new worlds to the blank task, always train whole."""
+
+
 def selection_splits(
     cfg: Config, data_dir: str | Path | None = None
 ) -> tuple[list[Example], list[Example]]:
     """(training examples, selection examples) of a run: train and dev, or with `train.folds`
-    = K the other folds of train and its fold `train.fold`. Test is never read."""
-    train_examples = load_split("train", data_dir)
+    = K the other folds of train and its fold `train.fold` (of the selecting dataset). Test is
+    never read."""
+    selecting, trained = TRAIN_DATASETS[TrainData(cfg.train.data)]
+    train_examples = load_split("train", data_dir, selecting)
     if cfg.train.folds:
-        return split_folds(train_examples, cfg.train.folds, cfg.train.fold)
-    return train_examples, load_split("dev", data_dir)
+        train_examples, selection = split_folds(train_examples, cfg.train.folds, cfg.train.fold)
+    else:
+        selection = load_split("dev", data_dir, selecting)
+    for other in trained:
+        if other != selecting:
+            train_examples = train_examples + load_split("train", data_dir, other)
+    return train_examples, selection
 
 
 HELDOUT = "heldout"
@@ -142,12 +224,12 @@ HELDOUT = "heldout"
 
 
 def split_examples(
-    split: str, configs: list[Config], data_dir: str | Path | None = None
+    split: str, configs: list[Config], data_dir: str | Path | None = None, dataset: str = "blank"
 ) -> list[Example]:
-    """The examples of `split` for runs of these configs: a data split, or `heldout`, the fold
-    the k-fold runs (all of one fold) were selected on."""
+    """The examples of `split` of `dataset` for runs of these configs: a data split, or
+    `heldout`, the fold the k-fold runs (all of one fold) were selected on."""
     if split != HELDOUT:
-        return load_split(split, data_dir)
+        return load_split(split, data_dir, dataset)
     folds = {(c.train.folds, c.train.fold) for c in configs}
     if len(folds) != 1 or not configs[0].train.folds:
         raise DataError(
@@ -198,13 +280,22 @@ class Vocab:
     def to_list(self) -> list[str]:
         return self.words[2:]
 
+    def label_ids(self, labels: tuple[str, ...] | list[str] | None) -> list[list[int]] | None:
+        """Each block's label as the word ids of its tokens ("burger king" -> two ids), the
+        words this vocabulary does not hold left out (an unknown label names nothing); None for
+        a world of blank blocks."""
+        if labels is None:
+            return None
+        return [[self.index[t] for t in tokenize(label) if t in self.index] for label in labels]
+
 
 @dataclass
 class Batch:
     """Padded tensors for a set of examples. Lengths in metres, as in the data.
 
     words (B, L) long, PAD-padded; lengths (B,); world (B, N, 3); block_mask (B, N) bool;
-    source (B,) long; target (B, 3).
+    source (B,) long; target (B, 3); labels (B, N, K) long, the word ids of each block's label,
+    PAD-padded (a blank block is all PAD), or None when every world of the batch is blank.
     """
 
     words: torch.Tensor
@@ -213,6 +304,7 @@ class Batch:
     block_mask: torch.Tensor
     source: torch.Tensor
     target: torch.Tensor
+    labels: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.words.shape[0]
@@ -222,19 +314,33 @@ class Batch:
         return self.words != PAD  # (B, L)
 
     def index(self, rows: torch.Tensor) -> Batch:
-        """A sub-batch, trimmed to its longest instruction."""
+        """A sub-batch, trimmed to its longest instruction and to its largest world (a batch of
+        10-block worlds out of a split padded to 20 runs on 10)."""
         length = int(self.lengths[rows].max())
+        mask = self.block_mask[rows]
+        blocks = int(mask.sum(1).max())
+        cut = slice(None) if blocks == mask.shape[1] else slice(0, blocks)
+        labels = self.labels
         return Batch(
             words=self.words[rows, :length],
             lengths=self.lengths[rows],
-            world=self.world[rows],
-            block_mask=self.block_mask[rows],
+            world=self.world[rows][:, cut],
+            block_mask=mask[:, cut],
             source=self.source[rows],
             target=self.target[rows],
+            labels=None if labels is None else labels[rows][:, cut],
         )
 
     def to(self, device: torch.device | str) -> Batch:
-        return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+        return Batch(
+            words=self.words.to(device),
+            lengths=self.lengths.to(device),
+            world=self.world.to(device),
+            block_mask=self.block_mask.to(device),
+            source=self.source.to(device),
+            target=self.target.to(device),
+            labels=None if self.labels is None else self.labels.to(device),
+        )
 
 
 CHUNK = 64
@@ -258,8 +364,10 @@ def collate(
     word_ids: list[list[int]],
     sources: list[int] | None = None,
     targets: list[np.ndarray] | None = None,
+    labels: list[list[list[int]] | None] | None = None,
 ) -> Batch:
-    """Pad instructions and worlds of any size into one Batch.
+    """Pad instructions and worlds of any size into one Batch; `labels`, per world, each
+    block's label word ids (`Vocab.label_ids`) or None for a blank world.
 
     Built in a few whole-array operations, not a tensor per row: a split of 2,500 instructions
     took 0.3 s row by row, most of a trainer's data preparation.
@@ -288,7 +396,22 @@ def collate(
         target=torch.as_tensor(
             np.stack(targets) if targets is not None else np.zeros((size, 3)), dtype=torch.float32
         ),
+        labels=_label_tensor(labels, max_blocks),
     )
+
+
+def _label_tensor(labels: list[list[list[int]] | None] | None, blocks: int) -> torch.Tensor | None:
+    """(B, N, K) long label word ids, PAD-padded, or None when no world has labels."""
+    if labels is None or all(world is None for world in labels):
+        return None
+    width = max((len(ids) for world in labels if world for ids in world), default=1) or 1
+    empty = [PAD] * width
+    rows = [
+        [ids + [PAD] * (width - len(ids)) for ids in world or []]
+        + [empty] * (blocks - len(world or []))
+        for world in labels
+    ]  # plain lists, then one array: a split of 12,000 worlds in a fraction of a second
+    return torch.from_numpy(np.asarray(rows, dtype=np.int64).reshape(len(labels), blocks, width))
 
 
 def make_batch(examples: list[Example], vocab: Vocab) -> Batch:
@@ -298,7 +421,15 @@ def make_batch(examples: list[Example], vocab: Vocab) -> Batch:
         [vocab.encode(ex.instruction) for ex in examples],
         [ex.source for ex in examples],
         [ex.target for ex in examples],
+        [vocab.label_ids(ex.labels) for ex in examples],
     )
+
+
+def vocabulary_texts(examples: list[Example]) -> list[str]:
+    """What a run's vocabulary is built from: the instructions, then the block labels of the
+    labeled worlds (so a label the sentences never spell still has a word id)."""
+    labels = {label for ex in examples if ex.labels for label in ex.labels}
+    return [ex.instruction for ex in examples] + sorted(labels)
 
 
 def mirror_table(words: list[str]) -> list[int]:

@@ -174,7 +174,7 @@ class Prediction:
 def run_model(member: TrainedModel, batch: Batch) -> dict[str, torch.Tensor]:
     """One member's outputs on a batch already on the right device (inference mode: no
     autograd bookkeeping at all, the same arithmetic as no_grad)."""
-    out = member.model(batch.words, batch.lengths, batch.world, batch.block_mask)
+    out = member.model(batch.words, batch.lengths, batch.world, batch.block_mask, batch.labels)
     return outputs_of(out, readout_of(member.config.loss))
 
 

@@ -57,19 +57,22 @@ from blockmover.config import (
     Precision,
     Selection,
     TrainConfig,
+    TrainData,
     config_from_dict,
     config_to_dict,
     config_yaml,
 )
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import (
-    SPLIT_FILES,
+    DATASETS,
+    TRAIN_DATASETS,
     Batch,
     Vocab,
     length_sorted_chunks,
     make_batch,
     mirror_table,
     selection_splits,
+    vocabulary_texts,
 )
 from blockmover.download import DATA_FILES
 from blockmover.errors import RunError, TrainingError
@@ -270,7 +273,7 @@ def score_split(
     parts = {"loss_source": 0.0, "loss_target": 0.0}
     for rows in chunks:
         sub = batch.index(rows)
-        out = model(sub.words, sub.lengths, sub.world, sub.block_mask)
+        out = model(sub.words, sub.lengths, sub.world, sub.block_mask, sub.labels)
         gold = _gold(sub, cfg)
         losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator, gold)
         loss += losses["total"].item() * len(rows)
@@ -324,7 +327,11 @@ def provenance(cfg: Config, device: torch.device) -> dict[str, Any]:
         "platform": platform.platform(),
         "device": str(device),
         "threads": torch.get_num_threads(),
-        "data_sha256": {f: DATA_FILES[f] for f in SPLIT_FILES.values()},
+        "data_sha256": {
+            f: DATA_FILES[f]
+            for dataset in TRAIN_DATASETS[TrainData(cfg.train.data)][1]
+            for f in DATASETS[dataset].values()
+        },
         "config": cfg.name,
         "seed": cfg.seed,
     }
@@ -395,11 +402,12 @@ def _train(
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
     train_examples, dev_examples = selection_splits(cfg, data_dir)
-    if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in train worlds
+    if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in blank train worlds
+        blank = [ex for ex in train_examples if ex.labels is None]
         train_examples = train_examples + synthetic_examples(
-            train_examples, cfg.train.synthetic, grammar=cfg.train.synthetic_grammar
+            blank, cfg.train.synthetic, grammar=cfg.train.synthetic_grammar
         )
-    vocab = Vocab.build([ex.instruction for ex in train_examples], cfg.train.vocab_min_count)
+    vocab = Vocab.build(vocabulary_texts(train_examples), cfg.train.vocab_min_count)
     train_batch = make_batch(train_examples, vocab)
     mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
     dev_batch = make_batch(dev_examples, vocab).to(device)
@@ -540,6 +548,7 @@ def mirror_batch(
         batch.block_mask,
         batch.source,
         batch.target * scale,  # (B, 3)
+        batch.labels,  # a label names the same block mirrored
     )
 
 
@@ -571,11 +580,11 @@ def _train_epoch(
             batch = mirror_batch(batch, mirror_ids, cfg.train.mirror, generator)
         gold = _gold(batch, cfg)  # from the world before the noise
         world, target = add_noise(batch.world, batch.target, cfg.train, generator)
-        batch = Batch(batch.words, batch.lengths, world, batch.block_mask, batch.source, target).to(
-            device
-        )
+        batch = Batch(
+            batch.words, batch.lengths, world, batch.block_mask, batch.source, target, batch.labels
+        ).to(device)
         with PRECISIONS[Precision(cfg.train.precision)](device):
-            out = model(batch.words, batch.lengths, batch.world, batch.block_mask)
+            out = model(batch.words, batch.lengths, batch.world, batch.block_mask, batch.labels)
         out = out.float()  # the loss in float32 (float32 tensors are returned as they are)
         gold = None if gold is None else gold.to(device)
         losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator, gold)

@@ -202,8 +202,10 @@ class BiskBaseline(nn.Module):
         lengths: torch.Tensor,
         world: torch.Tensor,
         block_mask: torch.Tensor,
+        labels: torch.Tensor | None = None,
     ) -> ModelOutput:
-        """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask -> ModelOutput."""
+        """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask -> ModelOutput. The
+        baselines read no block labels (`labels` is accepted and ignored, as for blank blocks)."""
         blocks = world / BLOCK_LENGTH  # (B, N, 3) block lengths
         _, _, _, source_position = self.source_tower(words, lengths, blocks, block_mask)
         sentence, slot_logits, offset, _ = self.target_tower(words, lengths, blocks, block_mask)

@@ -37,11 +37,54 @@ class InstructionEncoder(nn.Module):
 
 
 class BlockEncoder(nn.Module):
-    """c_i = sigmoid(W_B f_{b_i} + a): (B, N, F) -> (B, N, C)."""
+    """c_i = sigmoid(W_B f_{b_i} + a): (B, N, F) -> (B, N, C); `extra` (B, N, C) is added
+    inside the sigmoid (a labeled block's label term, `LabelEncoder`)."""
 
     def __init__(self, feature_dim: int, block_dim: int):
         super().__init__()
         self.linear = nn.Linear(feature_dim, block_dim)
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.linear(features))  # (B, N, C)
+    def forward(self, features: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        if extra is None:
+            return torch.sigmoid(self.linear(features))  # (B, N, C)
+        return torch.sigmoid(self.linear(features) + extra)  # (B, N, C)
+
+
+class LabelEncoder(nn.Module):
+    """Beyond the paper: what a labeled block ("Heineken", "7") adds to its embedding c_i.
+
+    The label meets the sentence through the sentence's own word representations. Its tokens
+    are looked up in the instruction encoder's word embedding (so the block and the word
+    "heineken" start from one vector), and the block reads the LSTM states h_t at the words of
+    the sentence that spell its label: "move Heineken left of HP" gives the Heineken block the
+    state after "move" and the HP block the state after "left of", which is what tells the
+    mover from the reference. With a learned vector for "named at all":
+
+        l_i = W_H mean_{t: w_t in label_i} h_t + W_E mean_k e(label_ik) + u [label_i named]
+
+    A blank block (all label ids PAD) gets l_i = 0, so c_i is the paper's.
+    """
+
+    def __init__(self, embedding_dim: int, hidden_dim: int, block_dim: int):
+        super().__init__()
+        self.from_states = nn.Linear(hidden_dim, block_dim, bias=False)  # W_H
+        self.from_words = nn.Linear(embedding_dim, block_dim, bias=False)  # W_E
+        self.named = nn.Parameter(torch.zeros(block_dim))  # u
+
+    def forward(
+        self,
+        labels: torch.Tensor,
+        words: torch.Tensor,
+        hidden: torch.Tensor,
+        embedding: nn.Embedding,
+    ) -> torch.Tensor:
+        """(B, N, K) label ids (PAD-padded), (B, L) sentence ids, (B, L, D) states -> (B, N, C)."""
+        real = labels != 0  # (B, N, K)
+        spelled = (words[:, None, None, :] == labels[..., None]) & real[..., None]  # (B, N, K, L)
+        at = spelled.any(2).to(hidden.dtype)  # (B, N, L): word t spells block i's label
+        count = at.sum(-1, keepdim=True)  # (B, N, 1)
+        states = torch.einsum("bnl,bld->bnd", at, hidden) / count.clamp(min=1)  # (B, N, D)
+        vectors = embedding(labels) * real[..., None]  # (B, N, K, E)
+        vector = vectors.sum(2) / real.sum(-1, keepdim=True).clamp(min=1)  # (B, N, E)
+        named = (count > 0).to(hidden.dtype)  # (B, N, 1)
+        return self.from_states(states) + self.from_words(vector) + named * self.named

@@ -31,7 +31,7 @@ from blockmover.features import (
     relational_features,
 )
 from blockmover.model.attention import ROLES, build_attention
-from blockmover.model.encoders import BlockEncoder, InstructionEncoder
+from blockmover.model.encoders import BlockEncoder, InstructionEncoder, LabelEncoder
 from blockmover.model.heads import OffsetHead, masked_logits
 from blockmover.model.output import ModelOutput, xavier_init
 from blockmover.model.relational import RelationEncoder
@@ -47,7 +47,8 @@ class SourceTargetModel(nn.Module):
     `exclude_source` adds log(1 - P(S = b_i)) (no gradient into the source) to the reference
     logits, since a block is not placed against itself; `block_offset` gives each candidate
     reference its own offset o_i = W_2 sigmoid(W_1 s + V c_i + a_1) + a_2, so that mu_o = E[o_R]
-    and t_E = E[R + o_R], instead of one offset from the sentence alone.
+    and t_E = E[R + o_R], instead of one offset from the sentence alone; `block_labels` lets a
+    labeled block read its label's words and where the sentence spells them (`LabelEncoder`).
     """
 
     def __init__(self, cfg: ModelConfig, vocab_size: int):
@@ -75,6 +76,9 @@ class SourceTargetModel(nn.Module):
         self.block_offset: nn.Linear | None = None
         if cfg.block_offset:  # V in o_i = W_2 sigmoid(W_1 s + V c_i + a_1) + a_2
             self.block_offset = nn.Linear(cfg.block_dim, cfg.offset_hidden, bias=False)
+        self.labels: LabelEncoder | None = None
+        if cfg.block_labels:
+            self.labels = LabelEncoder(cfg.embedding_dim, cfg.hidden_dim, cfg.block_dim)
         xavier_init(self)
 
     def forward(
@@ -83,10 +87,12 @@ class SourceTargetModel(nn.Module):
         lengths: torch.Tensor,
         world: torch.Tensor,
         block_mask: torch.Tensor,
+        labels: torch.Tensor | None = None,
         roles: tuple[str, ...] = ROLES,
     ) -> ModelOutput:
-        """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask -> ModelOutput, with the
-        outputs of the attention roles not in `roles` None."""
+        """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask, optional (B, N, K) block label
+        ids -> ModelOutput, with the outputs of the attention roles not in `roles` None. A model
+        without `block_labels` reads every block as blank."""
         word_mask = words != 0  # (B, L)
         hidden, last = self.encoder(words, lengths)  # (B, L, D), (B, D)
         feats = block_features(world, block_mask, self.features, self.board_half_extent)
@@ -95,7 +101,10 @@ class SourceTargetModel(nn.Module):
             feats = torch.cat([feats, relational_features(world, block_mask)], -1)  # (B, N, F + 7)
         if self.count_features:
             feats = torch.cat([feats, count_features(world, block_mask)], -1)  # (B, N, F' + 16)
-        blocks = self.block_encoder(feats)  # (B, N, C)
+        named = None
+        if self.labels is not None and labels is not None:
+            named = self.labels(labels, words, hidden, self.encoder.embedding)  # (B, N, C)
+        blocks = self.block_encoder(feats, named)  # (B, N, C)
         if self.relation is not None:
             blocks = self.relation(blocks, block_mask, world, hidden, word_mask)  # (B, N, C)
         attended = self.attention(hidden, word_mask, last, blocks, roles)
@@ -155,9 +164,12 @@ class NonJointModel(nn.Module):
         lengths: torch.Tensor,
         world: torch.Tensor,
         block_mask: torch.Tensor,
+        labels: torch.Tensor | None = None,
     ) -> ModelOutput:
-        source = self.source_model(words, lengths, world, block_mask, ("source",))
-        target = self.target_model(words, lengths, world, block_mask, ("reference", "offset"))
+        source = self.source_model(words, lengths, world, block_mask, labels, ("source",))
+        target = self.target_model(
+            words, lengths, world, block_mask, labels, ("reference", "offset")
+        )
         return ModelOutput(
             source_logits=source.source_logits,
             reference_logits=target.reference_logits,
