@@ -75,7 +75,9 @@ class FakePredictor:
         self.max_blocks = max_blocks
         self.calls: list[tuple[list[list[float]], str]] = []
 
-    def predict(self, world: list[list[float]], instruction: str) -> dict:
+    def predict(
+        self, world: list[list[float]], instruction: str, labels: list[str] | None = None
+    ) -> dict:
         self.calls.append((world, instruction))
         if "fail:value" in instruction:
             raise ValueError("this model only takes blocks on the table")

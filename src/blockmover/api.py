@@ -1,7 +1,9 @@
 """The Python API: `blockmover.load(run_dir)` and `.predict(world, instruction)`.
 
 A world is a list of blocks `[x, y, z]` in metres (x right, z towards the top of the board,
-y height: 0.0762 on the table, +0.1524 per level), as in the Bisk et al. data.
+y height: 0.0762 on the table, +0.1524 per level), as in the Bisk et al. data. Its blocks may carry
+labels, one string per block (`labels=["heineken", "hp", ...]`, as the labeled data's digits and
+logos); a model trained with `model.block_labels` reads them, any other reads every block as blank.
 
     >>> model = blockmover.load("runs/full-0")            # or a list of run folders: an ensemble
     >>> result = model.predict(world, "move the top left block below the rightmost one")
@@ -24,6 +26,7 @@ from blockmover.errors import InputError
 from blockmover.evaluate import load_runs
 from blockmover.model.output import readout_of
 from blockmover.predict import TrainedModel, predict
+from blockmover.worlds import check_labels
 
 __all__ = ["MAX_BLOCKS", "BlockMover", "DictPredictor", "Result", "check_world", "load"]
 
@@ -42,6 +45,7 @@ class Result:
     # run's `loss.readout`)
     unknown_words: list[str]  # words the model never saw in training (read as <unk>)
     words: list[str]  # the instruction's tokens
+    labels: list[str] | None = None  # the blocks' labels as given (None: blank blocks)
     source_word_weights: list[float] | None = None  # dual attention: a_{source, t} over words
     reference_word_weights: list[float] | None = None
 
@@ -67,22 +71,43 @@ class BlockMover:
         readout = readout_of(members[0].config.loss)
         self.target_mode = "expectation" if readout == TargetReadout.EXPECTATION else "sampling"
 
-    def predict(self, world: list[list[float]], instruction: str) -> Result:
-        return self.predict_many([world], [instruction])[0]
+    @property
+    def reads_labels(self) -> bool:
+        """Whether the model reads block labels (`model.block_labels`); else labels are ignored."""
+        return bool(self.members[0].config.model.block_labels)
+
+    def predict(
+        self, world: list[list[float]], instruction: str, labels: list[str] | None = None
+    ) -> Result:
+        return self.predict_many([world], [instruction], None if labels is None else [labels])[0]
 
     def predict_many(
-        self, worlds: list[list[list[float]]], instructions: list[str]
+        self,
+        worlds: list[list[list[float]]],
+        instructions: list[str],
+        labels: list[list[str] | None] | None = None,
     ) -> list[Result]:
-        """Batched: one forward pass per member for all the instructions."""
+        """Batched: one forward pass per member for all the instructions. `labels`: per world,
+        one label per block or None (blank blocks)."""
         if len(worlds) != len(instructions):
             raise InputError(f"{len(worlds)} worlds but {len(instructions)} instructions")
+        if labels is not None and len(labels) != len(worlds):
+            raise InputError(f"{len(worlds)} worlds but {len(labels)} lists of labels")
         arrays = [check_world(w) for w in worlds]
+        named = [
+            check_labels(given, len(array))
+            for given, array in zip(labels or [None] * len(arrays), arrays, strict=True)
+        ]
         for text in instructions:
             if not isinstance(text, str) or not text.strip():
                 raise InputError("an instruction is a non-empty string")
         # Each instruction is tokenised once, for its ids, its words and its unknown words.
         tokens = [self.vocab.tokens(t) for t in instructions]
-        batch = collate(arrays, [self.vocab.ids(words) for words in tokens])
+        batch = collate(
+            arrays,
+            [self.vocab.ids(words) for words in tokens],
+            labels=[self.vocab.label_ids(given) for given in named],
+        )
         pred = predict(self.members, batch)
         results = []
         for i, (array, words) in enumerate(zip(arrays, tokens, strict=True)):
@@ -108,6 +133,7 @@ class BlockMover:
                     target_mode=self.target_mode,
                     unknown_words=self.vocab.unseen(words),
                     words=words,
+                    labels=named[i],
                     **weights,
                 )
             )
@@ -121,8 +147,10 @@ class DictPredictor:
         self.mover = mover
         self.max_blocks = mover.max_blocks
 
-    def predict(self, world: list[list[float]], instruction: str) -> dict:
-        return self.mover.predict(world, instruction).to_dict()
+    def predict(
+        self, world: list[list[float]], instruction: str, labels: list[str] | None = None
+    ) -> dict:
+        return self.mover.predict(world, instruction, labels).to_dict()
 
 
 def _floats(values: np.ndarray) -> list[float]:

@@ -48,6 +48,14 @@ Device = Annotated[
 ]
 SPLIT_HELP = "train, dev or test (heldout: a k-fold run's held-out train scenes)."
 Split = Annotated[str, typer.Option("--split", help=SPLIT_HELP)]
+Dataset = Annotated[
+    str,
+    typer.Option(
+        "--dataset",
+        help="Which half of the Bisk 2016 data the split is of: blank (the paper's, 10 blank "
+        "blocks) or labeled (8-20 digit or logo blocks; its single-block moves).",
+    ),
+]
 RunDirs = Annotated[
     list[Path] | None,
     typer.Argument(
@@ -183,7 +191,11 @@ def predict_command(
     ] = None,
     world: Annotated[
         Path | None,
-        typer.Option("--world", help="JSON file: a list of blocks [x, y, z] in metres."),
+        typer.Option(
+            "--world",
+            help='JSON file: a list of blocks [x, y, z] in metres, or {"blocks": [...], '
+            '"labels": [...]} for labeled blocks.',
+        ),
     ] = None,
     scene: Annotated[
         Path | None,
@@ -196,31 +208,40 @@ def predict_command(
         str | None,
         typer.Option("--instruction", help="The instruction; '-' reads one per line from stdin."),
     ] = None,
+    dataset: Dataset = "blank",
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
     """Predict a split into a JSONL file, or one world + instruction(s) as JSON lines."""
     from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
 
+    _check_dataset(dataset)
     if split is not None:
         if output is None:
             raise InputError("--split needs --output FILE.jsonl")
         members = load_runs(run_dirs or [], _device(device))
-        result = evaluate_members(members, split, data_dir)
+        result = evaluate_members(members, split, data_dir, dataset=dataset)
         write_jsonl(output, prediction_rows(result))
         err.print(f"wrote {len(result.examples)} predictions to {escape(str(output))}")
         return
     if instruction is None:
         raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
     from blockmover.api import BlockMover
-    from blockmover.worlds import read_world
+    from blockmover.worlds import read_labeled_world
 
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
-    blocks = read_world(world, scene, state)
+    blocks, labels = read_labeled_world(world, scene, state)
     texts = _read_instructions(instruction)
     mover = BlockMover(load_runs(run_dirs or [], _device(device)))
-    for answer in mover.predict_many([blocks] * len(texts), texts):
+    for answer in mover.predict_many([blocks] * len(texts), texts, [labels] * len(texts)):
         typer.echo(json.dumps(answer.to_dict()))
+
+
+def _check_dataset(dataset: str) -> None:
+    from blockmover.data import DATASETS
+
+    if dataset not in DATASETS:
+        raise InputError(f"--dataset cannot be '{dataset}': use one of {', '.join(DATASETS)}")
 
 
 def _read_instructions(instruction: str) -> list[str]:
@@ -261,17 +282,19 @@ def evaluate(
             "split's moves (the 9 instructions of a move go together).",
         ),
     ] = None,
+    dataset: Dataset = "blank",
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
     """Score run(s) on a split: a table, then one JSON line of the paper's five metrics."""
     from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
 
+    _check_dataset(dataset)
     if bootstrap is not None and bootstrap < 1:
         raise InputError("--bootstrap takes a number of resamples, at least 1")
     members = load_runs(run_dirs or [], _device(device))
     run_dirs = [m.run_dir for m in members]
-    result = evaluate_members(members, split, data_dir)
+    result = evaluate_members(members, split, data_dir, dataset=dataset)
     if errors:
         write_jsonl(errors, prediction_rows(result))
     intervals = {}
@@ -284,12 +307,13 @@ def evaluate(
     label = Path(run_dirs[0]).name if len(run_dirs) == 1 else f"ensemble of {len(run_dirs)}"
     label = escape(label)
     title = (
-        f"{escape(split)} split, {len(result.examples)} instructions (distances in block lengths)"
+        f"{escape(split)} split{'' if dataset == 'blank' else ' of the labeled data'}, "
+        f"{len(result.examples)} instructions (distances in block lengths)"
     )
     table = Table("", *(c.replace("_", " ") for c in METRIC_COLUMNS), title=title)
     table.add_row(label, *_cells(m))
     name = members[0].config.name + ("-ensemble" if len(members) > 1 else "")
-    paper = published(name, split)
+    paper = published(name, split) if dataset == "blank" else None
     if paper:
         table.add_row("paper", *_cells(paper), style="dim")
     out.print(table)
@@ -308,6 +332,7 @@ def evaluate(
                 **m,
                 **ci,
                 "split": split,
+                "dataset": dataset,
                 "n": len(result.examples),
                 "runs": [str(d) for d in run_dirs],
             }
@@ -572,12 +597,14 @@ def render(
     image_format: Annotated[
         str, typer.Option("--format", help="png or svg, for --best/--worst.")
     ] = "png",
+    dataset: Dataset = "blank",
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
     """Draw the paper's Figure 3 for examples (before / after, source circled, target crossed)."""
     from blockmover import viz
 
+    _check_dataset(dataset)
     if curves:
         from blockmover.checkpoint import read_metrics
 
@@ -593,12 +620,12 @@ def render(
     members = load_runs(run_dirs or [], _device(device))
     if world is not None:
         from blockmover.api import BlockMover
-        from blockmover.worlds import read_world
+        from blockmover.worlds import read_labeled_world
 
         if not instruction:
             raise InputError("--world needs --instruction")
-        blocks = read_world(world)
-        r = BlockMover(members).predict(blocks, instruction)
+        blocks, labels = read_labeled_world(world)
+        r = BlockMover(members).predict(blocks, instruction, labels)
         path = viz.render_example(
             output,
             blocks,
@@ -607,10 +634,11 @@ def render(
             source_probs=r.source_probs,
             reference_probs=r.reference_probs,
             target=r.target,
+            labels=labels,
         )
         err.print(f"wrote {escape(str(path))}")
         return
-    result = evaluate_members(members, split, data_dir)
+    result = evaluate_members(members, split, data_dir, dataset=dataset)
     paths = viz.render_split_examples(
         result, split, output, index=index, worst=worst, best=best, image_format=image_format
     )

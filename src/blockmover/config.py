@@ -296,6 +296,7 @@ class TrainConfig:
     synthetic: int = 0
     synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE
     data: TrainData = TrainData.BLANK  # beyond the paper: the blank data, the labeled, or both
+    labeled_per_epoch: int = 0  # labeled instructions drawn afresh each epoch (0: all of them)
     # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
     # weights scored, selected and saved are the running mean of the end-of-epoch weights
     # (stochastic weight averaging, Izmailov et al. 2018; `train.WeightAverage`).
@@ -380,6 +381,7 @@ RANGES: dict[str, Range] = {
     "train.mirror": Range(0, 1),
     "train.synthetic": Range(0, 1000),
     "train.average_from": Range(0, 100_000),
+    "train.labeled_per_epoch": Range(0, 10_000_000),
     "train.folds": Range(0, 28),  # the train split has 28 scenes
     "train.fold": Range(0, 27),
 }

@@ -31,6 +31,7 @@ from blockmover.config import Config, TrainData
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.download import data_file
 from blockmover.errors import DataError
+from blockmover.worlds import LOGOS, block_labels
 
 __all__ = [
     "BLOCK_LENGTH",
@@ -63,42 +64,6 @@ LABELED_SPLIT_FILES = {
 DATASETS: dict[str, dict[str, str]] = {"blank": SPLIT_FILES, "labeled": LABELED_SPLIT_FILES}
 """Dataset name -> split -> file: `blank` (the paper's) and `labeled` (digits and logos)."""
 PAD, UNK = 0, 1
-
-LOGOS = (
-    "adidas",
-    "bmw",
-    "burger king",
-    "coca cola",
-    "esso",
-    "heineken",
-    "hp",
-    "mcdonalds",
-    "mercedes benz",
-    "nvidia",
-    "pepsi",
-    "shell",
-    "sri",
-    "starbucks",
-    "stella artois",
-    "target",
-    "texaco",
-    "toyota",
-    "twitter",
-    "ups",
-)
-"""The logo blocks' labels, in the order of the blocks (alphabetical, as the release's images)."""
-
-
-def block_labels(decoration: str | None, blocks: int) -> tuple[str, ...] | None:
-    """The label of each block of a world of the labeled data: block i carries the i-th digit
-    (`1`..`20`) or logo (`LOGOS`), in worlds of fewer than 20 blocks too (the first label a
-    sentence names is the moved block in 93-96% of the A0 sentences either way); None for blank
-    blocks."""
-    if decoration == "digit":
-        return tuple(str(i + 1) for i in range(blocks))
-    if decoration == "logo":
-        return LOGOS[:blocks]
-    return None
 
 
 @dataclass(frozen=True)

@@ -50,17 +50,22 @@ class SplitResult:
 
 
 def evaluate_members(
-    members: list[TrainedModel], split: str, data_dir=None, combine: str = "mean"
+    members: list[TrainedModel],
+    split: str,
+    data_dir=None,
+    combine: str = "mean",
+    dataset: str = "blank",
 ) -> SplitResult:
-    """Predict a whole split with one model or an ensemble and score it.
+    """Predict a whole split of `dataset` (blank or labeled) with one model or an ensemble and
+    score it.
 
     `combine` is how an ensemble joins its members' targets (`predict.predict`).
     """
-    examples = split_examples(split, [m.config for m in members], data_dir)
+    examples = split_examples(split, [m.config for m in members], data_dir, dataset)
     batch = make_batch(examples, members[0].vocab)
     prediction = predict(members, batch, combine=combine)
     errors = example_errors(
-        np.stack([ex.world for ex in examples]),
+        padded_worlds(examples),
         np.array([ex.source for ex in examples]),
         prediction.source,
         np.stack([ex.target for ex in examples]),
@@ -68,6 +73,18 @@ def evaluate_members(
     )
     metrics = {**summarize(errors), **reference_accuracy(batch, prediction)}
     return SplitResult(examples, prediction, errors, metrics)
+
+
+def padded_worlds(examples: list[Example]) -> np.ndarray:
+    """(B, N, 3) metres: the examples' worlds, zero-padded to the largest (labeled worlds hold
+    8 to 20 blocks; a prediction never picks a padded block)."""
+    sizes = {len(ex.world) for ex in examples}
+    if len(sizes) == 1:
+        return np.stack([ex.world for ex in examples])
+    worlds = np.zeros((len(examples), max(sizes), 3))
+    for row, ex in enumerate(examples):  # one copy a world, once per split
+        worlds[row, : len(ex.world)] = ex.world
+    return worlds
 
 
 def reference_accuracy(batch: Batch, prediction: Prediction) -> dict[str, float | None]:

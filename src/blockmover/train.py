@@ -65,6 +65,7 @@ from blockmover.config import (
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import (
     DATASETS,
+    PAD,
     TRAIN_DATASETS,
     Batch,
     Vocab,
@@ -530,6 +531,32 @@ def length_bucketed_batches(
     return [batches[i] for i in torch.randperm(len(batches), generator=generator)]
 
 
+def epoch_rows(
+    data: Batch, labeled_per_epoch: int, generator: torch.Generator
+) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """The rows one epoch trains on and the keys its batches are bucketed by (beyond the paper).
+
+    Blank data: every row, bucketed by instruction length (None: all rows, as the paper's
+    configs train). With labeled worlds: every blank row and `labeled_per_epoch` labeled rows
+    drawn afresh each epoch (0: all of them), so the 2,500 blank sentences are not drowned by
+    the 11,900 labeled ones and an epoch stays short; the keys put the two kinds in separate
+    batches, so a blank batch runs on its 10 blocks, not the labeled worlds' 20.
+    """
+    if data.labels is None:
+        return None, data.lengths
+    labeled = (data.labels[..., 0] != PAD).any(-1)  # (B,)
+    rows = torch.arange(len(data))
+    if 0 < labeled_per_epoch < int(labeled.sum()):
+        drawn = rows[labeled][torch.randperm(int(labeled.sum()), generator=generator)]
+        rows = torch.cat([rows[~labeled], drawn[:labeled_per_epoch]]).sort().values
+    return rows, data.lengths[rows] + labeled[rows] * LABELED_KEY
+
+
+LABELED_KEY = 10_000
+"""Added to a labeled row's length when bucketing: longer than any instruction, so a pool sorts
+the two kinds apart."""
+
+
 def mirror_batch(
     batch: Batch, mirror_ids: torch.Tensor, p: float, generator: torch.Generator
 ) -> Batch:
@@ -574,7 +601,9 @@ def _train_epoch(
     model.train()
     criterion.train()
     totals = torch.zeros(3)
-    for rows in length_bucketed_batches(data.lengths, cfg.train.batch_size, generator):
+    chosen, keys = epoch_rows(data, cfg.train.labeled_per_epoch, generator)
+    for rows in length_bucketed_batches(keys, cfg.train.batch_size, generator):
+        rows = rows if chosen is None else chosen[rows]
         batch = data.index(rows)
         if cfg.train.mirror > 0 and mirror_ids is not None:
             batch = mirror_batch(batch, mirror_ids, cfg.train.mirror, generator)
@@ -599,7 +628,7 @@ def _train_epoch(
         optimizer.step()
         reported = [loss.detach(), losses["source"].detach(), losses["target_distance"]]
         totals += torch.stack(reported).cpu() * len(rows)
-    totals /= len(data)
+    totals /= len(data) if chosen is None else len(chosen)
     return {
         "train_loss": totals[0].item(),
         "train_source_loss": totals[1].item(),

@@ -210,6 +210,7 @@ def draw_board(
     true_source: int | None = None,
     true_target: np.ndarray | Sequence[float] | None = None,
     title: str | None = None,
+    labels: Sequence[str] | None = None,
 ) -> list[str]:
     """Draw one world top-down on ``ax`` (x to the right, z up) and return the `MARKS` drawn.
 
@@ -228,6 +229,7 @@ def draw_board(
             from ``source``.
         true_target: true target position [x, y, z]; a green ``+`` at (x, z).
         title: optional axes title.
+        labels: (N,) block labels (digits, logos) written in the blocks, in place of levels.
     """
     w = _as_world(world)
     n = len(w)
@@ -260,7 +262,10 @@ def draw_board(
         edge, width = LEVEL_EDGES[min(lvl, 3) - 1], 0.8 + 0.7 * (lvl - 1)
         corner = (x - BLOCK_LENGTH / 2, z - BLOCK_LENGTH / 2)
         ax.add_patch(Rectangle(corner, BLOCK_LENGTH, BLOCK_LENGTH, facecolor=face, edgecolor=edge, linewidth=width, zorder=zo))  # fmt: skip
-        if lvl > 1:
+        if labels is not None and i < len(labels):
+            text = labels[i] if len(labels[i]) <= 6 else labels[i][:5] + "."
+            ax.text(x, z, text, ha="center", va="center", fontsize=6, color="#202020", zorder=zo + 0.005)  # fmt: skip
+        elif lvl > 1:
             dark = probs is None and lvl >= 3
             color = "white" if dark else "#202020"
             ax.text(x, z, str(lvl), ha="center", va="center", fontsize=8, fontweight="bold", color=color, zorder=zo + 0.005)  # fmt: skip
@@ -351,6 +356,7 @@ def example_figure(
     true_source: int | None = None,
     true_target: np.ndarray | Sequence[float] | None = None,
     subtitle: str | None = None,
+    labels: Sequence[str] | None = None,
 ) -> Figure:
     """Build (without saving) the figure of :func:`render_example`.
 
@@ -375,8 +381,8 @@ def example_figure(
     fw, fh = EXAMPLE_FIGSIZE
     ax_b, ax_a = (fig.add_axes((x, _PANEL_BOTTOM, _PANEL_IN / fw, _PANEL_IN / fh)) for x in _PANEL_LEFTS)  # fmt: skip
     before = "before" + ("" if p_source is None else f"  (P(source) = {p_source:.2f})")
-    drawn = set(draw_board(ax_b, wb, block_probs=reference_probs, source=src, true_source=true_source, title=before))  # fmt: skip
-    drawn |= set(draw_board(ax_a, wa, target=target, true_target=true_target, title="after"))
+    drawn = set(draw_board(ax_b, wb, block_probs=reference_probs, source=src, true_source=true_source, title=before, labels=labels))  # fmt: skip
+    drawn |= set(draw_board(ax_a, wa, target=target, true_target=true_target, title="after", labels=labels))  # fmt: skip
     if moved is not None:
         _add(ax_a, MARKS["old_place"].artist(wb[moved, 0], wb[moved, 2]))
         drawn.add("old_place")
@@ -402,7 +408,7 @@ def render_example(path: str | Path, world_before: Any, instruction: str, **mark
         instruction: the instruction text.
         marks: the keyword arguments of :func:`example_figure`: ``world_after`` (N, 3),
             ``source``, ``source_probs`` (N,), ``reference_probs`` (N,), ``target`` [x, y, z],
-            ``true_source``, ``true_target``, ``subtitle``.
+            ``true_source``, ``true_target``, ``subtitle``, ``labels`` (N,).
 
     Returns:
         The path written.
@@ -456,6 +462,7 @@ def _render_scored(result: Any, i: int, path: Path) -> Path:
         true_source=ex.source,
         true_target=ex.target,
         subtitle=subtitle,
+        labels=ex.labels,
     )
 
 

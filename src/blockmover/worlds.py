@@ -1,10 +1,13 @@
 """Worlds: the one check every way in uses (the Python API, the CLI, the server), and reading
-a world from a file (a plain JSON list of blocks, or state K of a scene file).
+a world from a file (a plain JSON list of blocks, `{"blocks": [...], "labels": [...]}`, or state
+K of a scene file).
 
 A world is 1 to `constants.MAX_BLOCKS` blocks, each exactly three finite JSON-style numbers
 [x, y, z] in metres within `constants.WORLD_LIMITS`. Booleans and numeric strings are refused
 rather than read as numbers, and a non-finite or huge value is an error, never turned into 0.0:
-a model given such a world would answer with numbers that mean nothing.
+a model given such a world would answer with numbers that mean nothing. A world may carry labels
+(the digits and logos of the labeled data): one non-empty string of at most `MAX_LABEL_CHARS`
+characters per block (`check_labels`), or none for blank blocks.
 
 This module sits low in the layers (constants only) so that the server's schema can use it
 without importing torch.
@@ -23,6 +26,44 @@ from blockmover.constants import MAX_BLOCKS, WORLD_LIMITS
 from blockmover.errors import InputError
 
 AXES = "xyz"
+MAX_LABEL_CHARS = 40
+"""The longest block label taken ("mercedes benz" is 13)."""
+
+LOGOS = (
+    "adidas",
+    "bmw",
+    "burger king",
+    "coca cola",
+    "esso",
+    "heineken",
+    "hp",
+    "mcdonalds",
+    "mercedes benz",
+    "nvidia",
+    "pepsi",
+    "shell",
+    "sri",
+    "starbucks",
+    "stella artois",
+    "target",
+    "texaco",
+    "toyota",
+    "twitter",
+    "ups",
+)
+"""The logo blocks' labels, in the order of the blocks (alphabetical, as the release's images)."""
+
+
+def block_labels(decoration: str | None, blocks: int) -> tuple[str, ...] | None:
+    """The label of each block of a world of the labeled data: block i carries the i-th digit
+    (`1`..`20`) or logo (`LOGOS`), in worlds of fewer than 20 blocks too (the first label a
+    sentence names is the moved block in 93-96% of the A0 sentences either way); None for blank
+    blocks."""
+    if decoration == "digit":
+        return tuple(str(i + 1) for i in range(blocks))
+    if decoration == "logo":
+        return LOGOS[:blocks]
+    return None
 
 
 class WorldError(InputError):
@@ -99,6 +140,35 @@ def check_world(world: object, max_blocks: int = MAX_BLOCKS) -> list[list[float]
     return blocks
 
 
+def check_labels(labels: object, blocks: int) -> list[str] | None:
+    """The labels as a list of stripped strings, one per block, or None for blank blocks; a
+    WorldError saying what is wrong otherwise (a count that is not the world's, an empty or
+    over-long label, a label that is not a string)."""
+    if labels is None:
+        return None
+    if not isinstance(labels, (list, tuple)):
+        raise WorldError(
+            f"labels are a list of strings, one per block; got {type(labels).__name__}"
+        )
+    if len(labels) != blocks:
+        raise WorldError(
+            f"{len(labels)} labels for {blocks} blocks: give one label per block, or none"
+        )
+    checked = []
+    for i, label in enumerate(labels):
+        if not isinstance(label, str):
+            raise WorldError(f'label {i} is {_describe(label)}: a label is a string, e.g. "7"')
+        text = label.strip()
+        if not text:
+            raise WorldError(f'label {i} is empty: name the block (e.g. "heineken" or "7")')
+        if len(text) > MAX_LABEL_CHARS:
+            raise WorldError(
+                f"label {i} is {len(text)} characters long; a label has at most {MAX_LABEL_CHARS}"
+            )
+        checked.append(text)
+    return checked
+
+
 def _read_text(path: Path) -> str:
     try:
         opener = gzip.open if path.suffix == ".gz" else open
@@ -124,8 +194,16 @@ def _parse_json(text: str, path: Path, what: str) -> object:
 def read_world(
     world: Path | None = None, scene: Path | None = None, state: int = 0
 ) -> list[list[float]]:
-    """`--world FILE` (a list of [x, y, z], or {"world": [...]}) or `--scene FILE --state K`,
-    checked by `check_world`; WorldError naming the file if unusable."""
+    """`--world FILE` or `--scene FILE --state K`, its blocks only (`read_labeled_world`)."""
+    return read_labeled_world(world, scene, state)[0]
+
+
+def read_labeled_world(
+    world: Path | None = None, scene: Path | None = None, state: int = 0
+) -> tuple[list[list[float]], list[str] | None]:
+    """`--world FILE` (a list of [x, y, z], or {"blocks" or "world": [...], "labels": [...]})
+    or `--scene FILE --state K` (labeled when the scene has a `decoration`), checked by
+    `check_world` and `check_labels`; WorldError naming the file if unusable."""
     if (world is None) == (scene is None):
         raise WorldError("give exactly one of --world FILE or --scene FILE")
     given = world if world is not None else scene
@@ -134,9 +212,18 @@ def read_world(
     text = _read_text(path)
     if not text.strip():
         raise WorldError(f"{path} is empty; it should hold a list of blocks [x, y, z]")
+    labels: object = None
     if world is not None:
         data = _parse_json(text, path, "a list of blocks [x, y, z]")
-        blocks = data["world"] if isinstance(data, dict) and "world" in data else data
+        blocks = data
+        if isinstance(data, dict):
+            blocks = data.get("blocks", data.get("world"))
+            if blocks is None:
+                raise WorldError(
+                    f'{path} holds an object without "blocks": give {{"blocks": [[x, y, z], '
+                    '...], "labels": [...]} or a plain list of blocks'
+                )
+            labels = data.get("labels")
         where = f"{path}"
     else:
         first = _parse_json(text.splitlines()[0], path, "a scene (one JSON object a line)")
@@ -151,8 +238,11 @@ def read_world(
                 f"{path} has states 0 to {len(states) - 1}; --state {state} is not one of them"
             )
         blocks = states[state]
+        if isinstance(blocks, list) and isinstance(first, dict):
+            labels = block_labels(first.get("decoration"), len(blocks))
         where = f"{path}, state {state}"
     try:
-        return check_world(blocks)
+        checked = check_world(blocks)
+        return checked, check_labels(labels, len(checked))
     except WorldError as e:
         raise WorldError(f"{where}: {e}") from None

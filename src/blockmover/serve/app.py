@@ -57,7 +57,7 @@ from blockmover.serve.schemas import (
     PredictResponse,
     describe_errors,
 )
-from blockmover.worlds import check_world
+from blockmover.worlds import check_labels, check_world
 
 logger = logging.getLogger("blockmover.serve")
 
@@ -90,7 +90,8 @@ class Predictor(Protocol):
 
     def predict(self, world: list[list[float]], instruction: str) -> dict:
         """Return plain JSON types with at least `PredictResponse`'s fields; may raise
-        ``ValueError`` with a message for the user."""
+        ``ValueError`` with a message for the user. A request with block labels calls
+        ``predict(world, instruction, labels)``."""
         ...
 
 
@@ -408,9 +409,14 @@ def create_app(
             )
         return {"id": str(index), **examples[index], "split": split, "index": index}
 
-    def _predict_timed(world: list[list[float]], instruction: str) -> tuple[Any, float]:
+    def _predict_timed(
+        world: list[list[float]], instruction: str, labels: list[str] | None
+    ) -> tuple[Any, float]:
         start = time.perf_counter()
-        result = predictor.predict(world, instruction)
+        if labels is None:
+            result = predictor.predict(world, instruction)
+        else:
+            result = predictor.predict(world, instruction, labels)  # type: ignore[call-arg]
         return result, (time.perf_counter() - start) * 1000.0
 
     @app.post(
@@ -422,11 +428,12 @@ def create_app(
         """Predict the source block and the target position for one world and instruction."""
         try:
             check_world(request.world, max_blocks)
+            labels = check_labels(request.labels, len(request.world))
         except ValueError as exc:
             raise _ApiError(422, str(exc)) from None
         try:
             result, elapsed_ms = await asyncio.get_running_loop().run_in_executor(
-                predict_thread, _predict_timed, request.world, request.instruction
+                predict_thread, _predict_timed, request.world, request.instruction, labels
             )
         except ValueError as exc:
             raise _ApiError(422, str(exc) or "the model cannot take this world") from None
@@ -459,22 +466,33 @@ def create_app(
     return app
 
 
+PAGE_SPLITS = {
+    "dev": ("dev", "blank"),
+    "test": ("test", "blank"),
+    "labeled-dev": ("dev", "labeled"),
+    "labeled-test": ("test", "labeled"),
+}
+"""The page's scene lists: name -> (split, dataset)."""
+
+
 def scene_examples_for_page(data_dir: str | Path | None = None) -> dict[str, list[dict]]:
-    """Dev and test examples in the form the page loads."""
+    """Dev and test examples of both datasets in the form the page loads (a labeled example
+    carries its blocks' `labels`)."""
     from blockmover.data import load_split
 
     return {
-        split: [
+        name: [
             {
                 "id": f"{ex.scene}/{ex.start}/{ex.note}",
                 "world": ex.world.tolist(),
                 "instruction": ex.instruction,
                 "true_source": ex.source,
                 "true_target": ex.target.tolist(),
+                **({"labels": list(ex.labels)} if ex.labels is not None else {}),
             }
-            for ex in load_split(split, data_dir)
+            for ex in load_split(split, data_dir, dataset)
         ]
-        for split in ("dev", "test")
+        for name, (split, dataset) in PAGE_SPLITS.items()
     }
 
 

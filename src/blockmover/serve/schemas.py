@@ -15,7 +15,7 @@ from typing import Annotated, Any
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema
 
 from blockmover.constants import MAX_BLOCKS, WORLD_LIMITS
-from blockmover.worlds import check_world
+from blockmover.worlds import MAX_LABEL_CHARS, check_world
 
 MAX_INSTRUCTION_CHARS = 1000
 
@@ -92,6 +92,14 @@ class PredictRequest(BaseModel):
     instruction: Annotated[
         str, AfterValidator(_check_instruction), WithJsonSchema(INSTRUCTION_SCHEMA)
     ]
+    labels: Annotated[
+        list[Annotated[str, Field(min_length=1, max_length=MAX_LABEL_CHARS)]] | None,
+        Field(
+            max_length=MAX_BLOCKS,
+            description='Optional: one label per block (a digit or logo, e.g. "heineken"), '
+            "as the labeled data's blocks carry; omitted or null for blank blocks.",
+        ),
+    ] = None
 
 
 class PredictResponse(BaseModel):
