@@ -31,8 +31,28 @@ def _tiny_model() -> DictPredictor:
 
 
 schemathesis = pytest.importorskip("schemathesis")
+from schemathesis.specs.openapi.checks import positive_data_acceptance  # noqa: E402
+
 fuzz_schema = schemathesis.openapi.from_asgi("/openapi.json", _fuzzed_app(FakePredictor()))
 model_schema = schemathesis.openapi.from_asgi("/openapi.json", _fuzzed_app(_tiny_model()))
+
+
+def _call_and_validate(case) -> None:
+    """Schemathesis's default checks; a body whose `labels` do not count the world's blocks is
+    refused with a 4xx, the one exception to "schema-valid data is accepted": a JSON schema
+    cannot tie one array's length to another's, and the server rightly refuses 3 labels for 2
+    blocks (tested in test_serve_api)."""
+    body = case.body
+    if (
+        isinstance(body, dict)
+        and isinstance(body.get("labels"), list)
+        and isinstance(body.get("world"), list)
+        and len(body["labels"]) != len(body["world"])
+    ):
+        response = case.call_and_validate(excluded_checks=[positive_data_acceptance])
+        assert 400 <= response.status_code < 500
+    else:
+        case.call_and_validate()
 
 
 @fuzz_schema.include(path="/api/predict").parametrize()
@@ -40,7 +60,7 @@ model_schema = schemathesis.openapi.from_asgi("/openapi.json", _fuzzed_app(_tiny
 def test_fuzz_predict(case) -> None:
     """No 5xx, every answer's status and body in the schema, valid data accepted, invalid data
     refused (Schemathesis's default checks, positive and negative cases)."""
-    case.call_and_validate()
+    _call_and_validate(case)
 
 
 @fuzz_schema.include(path_regex="^/api/(health|scenes)").parametrize()
@@ -53,4 +73,4 @@ def test_fuzz_read_routes(case) -> None:
 @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
 def test_fuzz_predict_with_a_real_model(case) -> None:
     """Any valid world and text (any Unicode the schema allows) through the real model code."""
-    case.call_and_validate()
+    _call_and_validate(case)

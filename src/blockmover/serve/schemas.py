@@ -64,15 +64,34 @@ INSTRUCTION_SCHEMA: dict[str, Any] = {
 }
 
 
-def _check_instruction(instruction: str) -> str:
-    for i, char in enumerate(instruction):
+def _no_surrogates(text: str, what: str) -> str:
+    for i, char in enumerate(text):
         if "\ud800" <= char <= "\udfff":
             raise ValueError(
-                f"instruction holds a lone surrogate (U+{ord(char):04X}) at character {i}, "
+                f"{what} holds a lone surrogate (U+{ord(char):04X}) at character {i}, "
                 "which is not text: send valid Unicode (a character outside the basic plane is "
                 "one JSON escape pair, e.g. \\ud83d\\ude00)"
             )
-    instruction = instruction.strip()
+    return text
+
+
+LABEL_SCHEMA: dict[str, Any] = {
+    "type": "string",
+    "description": "A block's label (a digit or logo): not blank, at most MAX_LABEL_CHARS "
+    "characters, valid Unicode.",
+    "minLength": 1,
+    "maxLength": MAX_LABEL_CHARS,
+    "pattern": f"[^{_SPACE}]",
+}
+Label = Annotated[
+    str,
+    AfterValidator(lambda text: _no_surrogates(text, "a label")),
+    WithJsonSchema(LABEL_SCHEMA),
+]
+
+
+def _check_instruction(instruction: str) -> str:
+    instruction = _no_surrogates(instruction, "instruction").strip()
     if not instruction:
         raise ValueError("instruction is empty: type what to do, e.g. 'move the top block left'")
     if len(instruction) > MAX_INSTRUCTION_CHARS:
@@ -93,7 +112,7 @@ class PredictRequest(BaseModel):
         str, AfterValidator(_check_instruction), WithJsonSchema(INSTRUCTION_SCHEMA)
     ]
     labels: Annotated[
-        list[Annotated[str, Field(min_length=1, max_length=MAX_LABEL_CHARS)]] | None,
+        list[Label] | None,
         Field(
             max_length=MAX_BLOCKS,
             description='Optional: one label per block (a digit or logo, e.g. "heineken"), '
