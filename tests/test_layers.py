@@ -19,7 +19,7 @@ PACKAGE = Path(blockmover.__file__).resolve().parent
 
 ORDER = [
     ["errors", "config", "constants", "download"],
-    ["data", "worlds", "probes"],
+    ["data", "worlds", "probes", "placement"],  # placement: world geometry, numpy only
     ["features"],
     ["model"],  # the package and every module in it
     ["losses", "metrics", "optim"],
