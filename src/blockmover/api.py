@@ -5,7 +5,12 @@ y height: 0.0762 on the table, +0.1524 per level), as in the Bisk et al. data.
 
     >>> model = blockmover.load("runs/full-0")            # or a list of run folders: an ensemble
     >>> result = model.predict(world, "move the top left block below the rightmost one")
-    >>> result.source, result.target, result.unknown_words
+    >>> result.source, result.target, result.placed_target, result.unknown_words
+
+`target` is the model's raw target; `placed_target` is where a block can actually go, the nearest
+pose resting on the table or on a block (`blockmover.placement`). `load(..., readout=...)` (or
+`predict(..., readout=...)`) reads the target by `expectation` (E[R] + mu_o) or `most-probable`
+(r* + mu_o, against the one reference the model believes most) instead of the run's own.
 """
 
 from __future__ import annotations
@@ -18,12 +23,12 @@ import torch
 
 from blockmover import worlds
 from blockmover.config import TargetReadout
-from blockmover.constants import MAX_BLOCKS
+from blockmover.constants import MAX_BLOCKS, TABLE_Y
 from blockmover.data import collate
 from blockmover.errors import InputError
 from blockmover.evaluate import load_runs
 from blockmover.model.output import readout_of
-from blockmover.predict import TrainedModel, predict
+from blockmover.predict import TrainedModel, predict, readout_choice
 
 __all__ = ["MAX_BLOCKS", "BlockMover", "DictPredictor", "Result", "check_world", "load"]
 
@@ -37,13 +42,15 @@ class Result:
     reference: int  # the most probable reference block (the sampling model's chosen one)
     reference_probs: list[float]  # P(R = b_i | I)
     offset: list[float]  # mu_o, [x, y, z]
-    target: list[float]  # where the source goes, [x, y, z]
+    target: list[float]  # where the source goes, [x, y, z]: the raw target
+    placed_target: list[float]  # the raw target moved to the nearest pose a block can occupy
     target_mode: str  # "expectation": t = E[R] + mu_o; "sampling": t = reference + mu_o (the
-    # run's `loss.readout`)
+    # read-out used)
     unknown_words: list[str]  # words the model never saw in training (read as <unk>)
     words: list[str]  # the instruction's tokens
     source_word_weights: list[float] | None = None  # dual attention: a_{source, t} over words
     reference_word_weights: list[float] | None = None
+    readout: str = TargetReadout.EXPECTATION.value  # the read-out used: expectation, most-probable
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -55,25 +62,49 @@ def check_world(world: object) -> np.ndarray:
     return np.asarray(worlds.check_world(world), dtype=np.float64)
 
 
+def _target_mode(readout: TargetReadout) -> str:
+    return "expectation" if readout == TargetReadout.EXPECTATION else "sampling"
+
+
 class BlockMover:
-    """One trained run, or the mean ensemble of several."""
+    """One trained run, or the mean ensemble of several.
+
+    `readout` (`expectation` or `most-probable`) reads every member's target that way; None
+    keeps each run's own (`loss.readout`). `table_y` is the height of a block on the table, in
+    metres, which placement rests blocks on.
+    """
 
     max_blocks = MAX_BLOCKS
 
-    def __init__(self, members: list[TrainedModel]):
+    def __init__(
+        self,
+        members: list[TrainedModel],
+        readout: str | TargetReadout | None = None,
+        table_y: float = TABLE_Y,
+    ):
         self.members = members
         self.vocab = members[0].vocab
+        self.readout_asked = readout_choice(readout)
+        self.table_y = table_y
         # The read-out names the mode (`loss.readout`; a sampling model may be read by E[R]).
-        readout = readout_of(members[0].config.loss)
-        self.target_mode = "expectation" if readout == TargetReadout.EXPECTATION else "sampling"
+        self.readout = self.readout_asked or readout_of(members[0].config.loss)
+        self.target_mode = _target_mode(self.readout)
 
-    def predict(self, world: list[list[float]], instruction: str) -> Result:
-        return self.predict_many([world], [instruction])[0]
+    def predict(
+        self, world: list[list[float]], instruction: str, readout: str | None = None
+    ) -> Result:
+        """One world and instruction; `readout` overrides the model's for this prediction."""
+        return self.predict_many([world], [instruction], readout)[0]
 
     def predict_many(
-        self, worlds: list[list[list[float]]], instructions: list[str]
+        self,
+        worlds: list[list[list[float]]],
+        instructions: list[str],
+        readout: str | None = None,
     ) -> list[Result]:
         """Batched: one forward pass per member for all the instructions."""
+        asked = readout_choice(readout) or self.readout_asked
+        used = asked or self.readout
         if len(worlds) != len(instructions):
             raise InputError(f"{len(worlds)} worlds but {len(instructions)} instructions")
         arrays = [check_world(w) for w in worlds]
@@ -83,7 +114,7 @@ class BlockMover:
         # Each instruction is tokenised once, for its ids, its words and its unknown words.
         tokens = [self.vocab.tokens(t) for t in instructions]
         batch = collate(arrays, [self.vocab.ids(words) for words in tokens])
-        pred = predict(self.members, batch)
+        pred = predict(self.members, batch, readout=asked, table_y=self.table_y)
         results = []
         for i, (array, words) in enumerate(zip(arrays, tokens, strict=True)):
             n = len(array)
@@ -105,9 +136,11 @@ class BlockMover:
                     reference_probs=_floats(pred.reference_probs[i, :n]),
                     offset=_floats(pred.offset[i]),
                     target=_floats(pred.target[i]),
-                    target_mode=self.target_mode,
+                    placed_target=_floats(pred.placed_target[i]),
+                    target_mode=_target_mode(used),
                     unknown_words=self.vocab.unseen(words),
                     words=words,
+                    readout=used.value,
                     **weights,
                 )
             )
@@ -120,9 +153,12 @@ class DictPredictor:
     def __init__(self, mover: BlockMover) -> None:
         self.mover = mover
         self.max_blocks = mover.max_blocks
+        self.readout = mover.readout.value  # the read-out of a request that names none
 
-    def predict(self, world: list[list[float]], instruction: str) -> dict:
-        return self.mover.predict(world, instruction).to_dict()
+    def predict(
+        self, world: list[list[float]], instruction: str, readout: str | None = None
+    ) -> dict:
+        return self.mover.predict(world, instruction, readout).to_dict()
 
 
 def _floats(values: np.ndarray) -> list[float]:
@@ -131,10 +167,14 @@ def _floats(values: np.ndarray) -> list[float]:
 
 
 def load(
-    run_dirs: str | Path | list[str | Path] | None = None, device: str | torch.device = "cpu"
+    run_dirs: str | Path | list[str | Path] | None = None,
+    device: str | torch.device = "cpu",
+    readout: str | None = None,
 ) -> BlockMover:
     """A trained run folder (or several, for their ensemble), ready to predict; with none, the
-    `best` weights shipped inside the package."""
+    `best` weights shipped inside the package. `readout`: `expectation` or `most-probable` to
+    read the target that way, None for the run's own (`loss.readout`)."""
     if isinstance(run_dirs, (str, Path)):
         run_dirs = [run_dirs]
-    return BlockMover(load_runs(list(run_dirs or []), device))
+    chosen = readout_choice(readout)  # checked before any weights are read
+    return BlockMover(load_runs(list(run_dirs or []), device), readout=chosen)

@@ -21,7 +21,7 @@ from rich.table import Table
 
 import blockmover
 from blockmover.config import choices_help
-from blockmover.constants import METRIC_COLUMNS
+from blockmover.constants import METRIC_COLUMNS, format_metric
 from blockmover.errors import BlockmoverError, DataError, InputError
 from blockmover.paper import published
 
@@ -48,6 +48,14 @@ Device = Annotated[
 ]
 SPLIT_HELP = "train, dev or test (heldout: a k-fold run's held-out train scenes)."
 Split = Annotated[str, typer.Option("--split", help=SPLIT_HELP)]
+Readout = Annotated[
+    str | None,
+    typer.Option(
+        "--readout",
+        help="How the target is read: expectation (E[R] + mu_o) or most-probable (the most "
+        "probable reference + mu_o). Default: each run's own (its loss.readout).",
+    ),
+]
 RunDirs = Annotated[
     list[Path] | None,
     typer.Argument(
@@ -196,17 +204,24 @@ def predict_command(
         str | None,
         typer.Option("--instruction", help="The instruction; '-' reads one per line from stdin."),
     ] = None,
+    readout: Readout = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
-    """Predict a split into a JSONL file, or one world + instruction(s) as JSON lines."""
-    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+    """Predict a split into a JSONL file, or one world + instruction(s) as JSON lines.
 
+    Each prediction has the raw `target` and, beside it, `placed_target`: the nearest pose a
+    block can occupy (on the table or on a block, overlapping nothing).
+    """
+    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+    from blockmover.predict import readout_choice
+
+    readout_choice(readout)  # a typo fails before anything is loaded
     if split is not None:
         if output is None:
             raise InputError("--split needs --output FILE.jsonl")
         members = load_runs(run_dirs or [], _device(device))
-        result = evaluate_members(members, split, data_dir)
+        result = evaluate_members(members, split, data_dir, readout=readout)
         write_jsonl(output, prediction_rows(result))
         err.print(f"wrote {len(result.examples)} predictions to {escape(str(output))}")
         return
@@ -218,7 +233,7 @@ def predict_command(
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks = read_world(world, scene, state)
     texts = _read_instructions(instruction)
-    mover = BlockMover(load_runs(run_dirs or [], _device(device)))
+    mover = BlockMover(load_runs(run_dirs or [], _device(device)), readout=readout)
     for answer in mover.predict_many([blocks] * len(texts), texts):
         typer.echo(json.dumps(answer.to_dict()))
 
@@ -261,17 +276,25 @@ def evaluate(
             "split's moves (the 9 instructions of a move go together).",
         ),
     ] = None,
+    readout: Readout = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
-    """Score run(s) on a split: a table, then one JSON line of the paper's five metrics."""
+    """Score run(s) on a split: a table, then one JSON line of the paper's five metrics.
+
+    The five are on the raw target, as in the paper; the placed target's distance
+    (placed_target_mean, placed_target_median) and how often raw and placed targets can be
+    occupied (target_occupiable, placed_target_occupiable) follow them.
+    """
     from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+    from blockmover.predict import readout_choice
 
     if bootstrap is not None and bootstrap < 1:
         raise InputError("--bootstrap takes a number of resamples, at least 1")
+    readout_choice(readout)
     members = load_runs(run_dirs or [], _device(device))
     run_dirs = [m.run_dir for m in members]
-    result = evaluate_members(members, split, data_dir)
+    result = evaluate_members(members, split, data_dir, readout=readout)
     if errors:
         write_jsonl(errors, prediction_rows(result))
     intervals = {}
@@ -293,6 +316,15 @@ def evaluate(
     if paper:
         table.add_row("paper", *_cells(paper), style="dim")
     out.print(table)
+    out.print(
+        "placed target (the nearest pose a block can occupy): median "
+        f"{format_metric('target_median', m['placed_target_median'])}, mean "
+        f"{format_metric('target_mean', m['placed_target_mean'])}; can be occupied: raw "
+        f"{format_metric('occupiable_acc', m['target_occupiable'])}, placed "
+        f"{format_metric('occupiable_acc', m['placed_target_occupiable'])}"
+        + (f" (read-out {escape(readout)})" if readout else ""),
+        highlight=False,
+    )
     if intervals:
         acc, tgt = intervals["source_acc"], intervals["target_mean"]
         out.print(
@@ -309,6 +341,7 @@ def evaluate(
                 **ci,
                 "split": split,
                 "n": len(result.examples),
+                "readout": readout,  # None: each run's own
                 "runs": [str(d) for d in run_dirs],
             }
         )
@@ -638,10 +671,17 @@ def serve(
         float,
         typer.Option("--body-timeout", help="Seconds a request body may take to arrive (408)."),
     ] = 10.0,
+    readout: Readout = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
-    """Serve an interactive page: load a dev/test scene or drag blocks, type, see the prediction."""
+    """Serve an interactive page: load a dev/test scene or drag blocks, type, see the prediction.
+
+    --readout sets the read-out the page starts with; the page can switch it per prediction.
+    """
+    from blockmover.predict import readout_choice
+
+    readout_choice(readout)
     from blockmover.api import BlockMover, DictPredictor
     from blockmover.evaluate import load_runs
     from blockmover.serve import allowed_hosts, run, scene_examples_for_page
@@ -654,7 +694,7 @@ def serve(
         hosts = allowed_hosts(host, allow_host or [])
     except ValueError as e:
         raise InputError(f"--host/--allow-host: {e}") from None
-    mover = BlockMover(load_runs(run_dirs or [], _device(device)))
+    mover = BlockMover(load_runs(run_dirs or [], _device(device)), readout=readout)
     try:
         scenes, note = scene_examples_for_page(data_dir), ""
     except DataError as e:  # the page still works on its built-in world

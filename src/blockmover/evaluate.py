@@ -1,7 +1,13 @@
 """Score runs (or their ensemble) on a split; write predictions (section "Metrics").
 
-`evaluate_runs` is what `blockmover evaluate` prints; `write_predictions` is `blockmover predict
---split`. Both read only the run folders and the data.
+`evaluate_members` is what `blockmover evaluate` prints and `prediction_rows` what `blockmover
+predict --split` writes. Both read only the run folders and the data.
+
+The paper's five metrics are on the raw target. Beside them, the placed target
+(`blockmover.placement`): `placed_target_mean` and `placed_target_median`, its distance to the
+true target in block lengths, and how often each can be occupied (`target_occupiable`,
+`placed_target_occupiable`: `placement.occupiable`, in the start world without the predicted
+source).
 """
 
 from __future__ import annotations
@@ -14,9 +20,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Batch, Example, make_batch, split_examples
 from blockmover.features import gold_references
 from blockmover.metrics import example_errors, summarize
+from blockmover.placement import occupiable, without_source
 from blockmover.predict import (
     Prediction,
     RunError,
@@ -46,19 +54,25 @@ class SplitResult:
     examples: list[Example]
     prediction: Prediction
     errors: dict[str, np.ndarray]
-    metrics: dict[str, float | None]  # the five of the paper, then reference_acc and reference_n
+    metrics: dict[str, float | None]  # the five of the paper, then the placed target's
+    # (`placed_metrics`), reference_acc and reference_n
 
 
 def evaluate_members(
-    members: list[TrainedModel], split: str, data_dir=None, combine: str = "mean"
+    members: list[TrainedModel],
+    split: str,
+    data_dir=None,
+    combine: str = "mean",
+    readout: str | None = None,
 ) -> SplitResult:
     """Predict a whole split with one model or an ensemble and score it.
 
-    `combine` is how an ensemble joins its members' targets (`predict.predict`).
+    `combine` is how an ensemble joins its members' targets, `readout` how each member's target
+    is read (None: its run's own; `predict.predict`).
     """
     examples = split_examples(split, [m.config for m in members], data_dir)
     batch = make_batch(examples, members[0].vocab)
-    prediction = predict(members, batch, combine=combine)
+    prediction = predict(members, batch, combine=combine, readout=readout)
     errors = example_errors(
         np.stack([ex.world for ex in examples]),
         np.array([ex.source for ex in examples]),
@@ -66,8 +80,33 @@ def evaluate_members(
         np.stack([ex.target for ex in examples]),
         prediction.target.astype(np.float64),
     )
-    metrics = {**summarize(errors), **reference_accuracy(batch, prediction)}
+    true_target = np.stack([ex.target for ex in examples])  # (E, 3)
+    placed_gap = prediction.placed_target - true_target  # (E, 3)
+    errors["placed_target_error"] = np.linalg.norm(placed_gap, axis=-1) / BLOCK_LENGTH
+    metrics = {
+        **summarize(errors),
+        **placed_metrics(batch, prediction, errors["placed_target_error"]),
+        **reference_accuracy(batch, prediction),
+    }
     return SplitResult(examples, prediction, errors, metrics)
+
+
+def placed_metrics(
+    batch: Batch, prediction: Prediction, placed_error: np.ndarray
+) -> dict[str, float]:
+    """The placed target's mean and median distance to the true one (block lengths), and the
+    fraction of raw and of placed targets a block can occupy (`placement.occupiable`, in the
+    start world without the predicted source)."""
+    world = batch.world.numpy().astype(np.float64)  # (E, N, 3)
+    blocks = without_source(batch.block_mask.numpy(), prediction.source)  # (E, N)
+    raw = occupiable(world, blocks, prediction.target.astype(np.float64))
+    placed = occupiable(world, blocks, prediction.placed_target)
+    return {
+        "placed_target_mean": float(np.mean(placed_error)),
+        "placed_target_median": float(np.median(placed_error)),
+        "target_occupiable": float(np.mean(raw)),
+        "placed_target_occupiable": float(np.mean(placed)),
+    }
 
 
 def reference_accuracy(batch: Batch, prediction: Prediction) -> dict[str, float | None]:
@@ -97,6 +136,7 @@ def prediction_rows(result: SplitResult) -> list[dict]:
                 "note": ex.note,
                 "source": int(pred.source[i]),
                 "target": [float(v) for v in pred.target[i]],
+                "placed_target": [float(v) for v in pred.placed_target[i]],
                 "reference": int(pred.reference[i]),
                 "source_prob": float(pred.source_probs[i, pred.source[i]]),
                 "offset": [float(v) for v in pred.offset[i]],
@@ -105,6 +145,7 @@ def prediction_rows(result: SplitResult) -> list[dict]:
                 "source_correct": bool(result.errors["source_correct"][i]),
                 "source_error": float(result.errors["source_error"][i]),
                 "target_error": float(result.errors["target_error"][i]),
+                "placed_target_error": float(result.errors["placed_target_error"][i]),
                 "instruction": ex.instruction,
             }
         )

@@ -2,7 +2,12 @@
 
 Section "Inference: Sampling vs Expectation". The expectation model predicts t_E = E[R] + mu_o;
 the sampling model reports one interpretable reference, the most probable block r*, and predicts
-r* + mu_o. The source is argmax P(S).
+r* + mu_o. The source is argmax P(S). Either read-out may be asked for at prediction time
+(`readout`); by default each run is read by its own (`loss.readout`).
+
+After the model, the raw target is placed (`blockmover.placement`): moved to the nearest pose a
+block can occupy in the start world without the predicted source. `target` stays the raw one (the
+paper's metrics are on it); `placed_target` is beside it.
 
 Ensembles (section "Final Test Results", 8-model ensembles): source probabilities and reference
 probabilities are averaged over members; the target is the mean of the members' targets (chosen
@@ -23,15 +28,17 @@ from torch import nn
 from torch.overrides import TorchFunctionMode
 
 from blockmover.checkpoint import BEST, LAST, damaged_weights, load_weights, read_header
-from blockmover.config import Config, ConfigError, config_from_dict
-from blockmover.constants import BLOCK_LENGTH
+from blockmover.config import Config, ConfigError, TargetReadout, config_from_dict
+from blockmover.constants import BLOCK_LENGTH, TABLE_Y
 from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks
 from blockmover.errors import InputError, RunError
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.output import outputs_of, predicted_target, readout_of
+from blockmover.placement import place, without_source
 
 __all__ = [
     "COMBINES",
+    "READOUTS",
     "Prediction",
     "RunError",
     "TrainedModel",
@@ -40,6 +47,7 @@ __all__ = [
     "outputs_of",
     "predict",
     "predicted_target",
+    "readout_choice",
     "run_model",
 ]
 
@@ -165,17 +173,43 @@ class Prediction:
     reference: np.ndarray  # (B,)
     reference_probs: np.ndarray  # (B, N)
     offset: np.ndarray  # (B, 3)
-    target: np.ndarray  # (B, 3)
+    target: np.ndarray  # (B, 3): the raw target, the model's read-out
+    placed_target: np.ndarray  # (B, 3): the target placed (`blockmover.placement.place`)
     source_word_weights: np.ndarray | None = None  # (B, L) for the predicted source
     reference_word_weights: np.ndarray | None = None  # (B, L) for the predicted reference
 
 
+READOUTS = (TargetReadout.EXPECTATION.value, TargetReadout.MOST_PROBABLE.value)
+"""The read-outs a prediction may ask for instead of the run's own."""
+
+
+def readout_choice(readout: str | TargetReadout | None) -> TargetReadout | None:
+    """A read-out asked for at prediction time, checked: None (each run's own `loss.readout`),
+    `expectation` or `most-probable`; anything else is an InputError naming them."""
+    if readout is None:
+        return None
+    if str(readout) not in READOUTS:
+        raise InputError(
+            f"the read-out cannot be {str(readout)!r}: use one of {', '.join(READOUTS)} "
+            "(or none, for the run's own)"
+        )
+    return TargetReadout(str(readout))
+
+
+def member_readout(member: TrainedModel, readout: TargetReadout | None = None) -> TargetReadout:
+    """The read-out a member's target is taken by: the one asked for, else its run's own."""
+    return readout if readout is not None else readout_of(member.config.loss)
+
+
 @torch.inference_mode()
-def run_model(member: TrainedModel, batch: Batch) -> dict[str, torch.Tensor]:
+def run_model(
+    member: TrainedModel, batch: Batch, readout: TargetReadout | None = None
+) -> dict[str, torch.Tensor]:
     """One member's outputs on a batch already on the right device (inference mode: no
-    autograd bookkeeping at all, the same arithmetic as no_grad)."""
+    autograd bookkeeping at all, the same arithmetic as no_grad), its target read by `readout`
+    (None: the run's own)."""
     out = member.model(batch.words, batch.lengths, batch.world, batch.block_mask)
-    return outputs_of(out, readout_of(member.config.loss))
+    return outputs_of(out, member_readout(member, readout))
 
 
 def _per_block(weights: torch.Tensor, chosen: torch.Tensor) -> np.ndarray:
@@ -186,29 +220,47 @@ COMBINES = ("mean", "median")
 
 
 def predict(
-    members: list[TrainedModel], batch: Batch, chunk: int = CHUNK, combine: str = "mean"
+    members: list[TrainedModel],
+    batch: Batch,
+    chunk: int = CHUNK,
+    combine: str = "mean",
+    readout: str | TargetReadout | None = None,
+    table_y: float = TABLE_Y,
 ) -> Prediction:
     """Predictions of one model or the ensemble of several, over a whole batch.
 
     Probabilities and offsets are averaged over members; the target is the members' mean, or with
     `combine="median"` their elementwise median (the mean of the two middle values for an even
-    number of members).
+    number of members). Each member's target is read by `readout` (`expectation` or
+    `most-probable`; None: its run's own). The placed target stands in the batch's world without
+    the predicted source, on a table at height `table_y` (metres).
     """
     if not members:
         raise RunError("no run folder given")
     if combine not in COMBINES:
         raise InputError(f"combine cannot be {combine!r}: use one of {', '.join(COMBINES)}")
+    chosen = readout_choice(readout)
     with torch.inference_mode():
-        return _predict(members, batch, chunk, combine)
+        fields = _predict(members, batch, chunk, combine, chosen)
+    blocks = without_source(batch.block_mask.cpu().numpy(), fields["source"])  # (B, N)
+    placed = place(batch.world.cpu().numpy(), blocks, fields["target"], table_y)  # (B, 3)
+    return Prediction(**fields, placed_target=placed)
 
 
-def _predict(members: list[TrainedModel], batch: Batch, chunk: int, combine: str) -> Prediction:
+def _predict(
+    members: list[TrainedModel],
+    batch: Batch,
+    chunk: int,
+    combine: str,
+    readout: TargetReadout | None,
+) -> dict[str, Any]:
+    """The model's fields of a Prediction (all but the placed target), in the batch's order."""
     device = next(members[0].model.parameters()).device
     chunks = length_sorted_chunks(batch.lengths, chunk)
     parts = []
     for rows in chunks:
         sub = batch.index(rows).to(device)
-        outs = [run_model(m, sub) for m in members]
+        outs = [run_model(m, sub, readout) for m in members]
         if len(outs) == 1:  # the mean of one is itself (and costs a copy per output)
             mean = {k: v for k, v in outs[0].items() if "word" not in k}
         else:
@@ -225,26 +277,23 @@ def _predict(members: list[TrainedModel], batch: Batch, chunk: int, combine: str
                 "reference_word_weights": _per_block(outs[0]["reference_word_weights"], reference),
             }
         parts.append(
-            Prediction(
-                source=source.cpu().numpy(),
-                source_probs=mean["source_probs"].cpu().numpy(),
-                reference=reference.cpu().numpy(),
-                reference_probs=mean["reference_probs"].cpu().numpy(),
-                offset=mean["offset"].cpu().numpy() * BLOCK_LENGTH,
-                target=mean["target"].cpu().numpy() * BLOCK_LENGTH,
+            {
+                "source": source.cpu().numpy(),
+                "source_probs": mean["source_probs"].cpu().numpy(),
+                "reference": reference.cpu().numpy(),
+                "reference_probs": mean["reference_probs"].cpu().numpy(),
+                "offset": mean["offset"].cpu().numpy() * BLOCK_LENGTH,
+                "target": mean["target"].cpu().numpy() * BLOCK_LENGTH,
                 **words,
-            )
+            }
         )
     unsort = torch.argsort(torch.cat(chunks)).numpy()
     length = batch.words.shape[1]
 
-    def gather(field: str) -> np.ndarray | None:
-        values = [getattr(p, field) for p in parts]
-        if values[0] is None:
-            return None
+    def gather(field: str) -> np.ndarray:
+        values = [p[field] for p in parts]
         if field.endswith("word_weights"):  # (B, L_chunk) -> (B, L)
             values = [np.pad(v, ((0, 0), (0, length - v.shape[1]))) for v in values]
         return np.concatenate(values)[unsort]
 
-    # gather gives None only for the word weights, the fields that may be None.
-    return Prediction(**{f: gather(f) for f in Prediction.__dataclass_fields__})  # type: ignore[arg-type]
+    return {field: gather(field) for field in parts[0]}  # the word weights only when given
