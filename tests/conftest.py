@@ -68,15 +68,22 @@ def _seed() -> None:
 class FakePredictor:
     """The server's Predictor without a model. Source: the block with the largest x (P 0.9);
     reference: the block with the smallest z (P 0.6); target: the source plus one block length
-    in x. Instructions containing 'fail:value' / 'fail:crash' / 'fail:type' / 'fail:nan' / 'fail:nan-extra' make it
-    misbehave in the ways a real model might. `calls` records every request."""
+    in x, placed where it is (`placed_target` equals `target`). Instructions containing 'fail:value' / 'fail:crash' / 'fail:type' / 'fail:nan' / 'fail:nan-extra' make it
+    misbehave in the ways a real model might. `calls` records every request, `readouts` the
+    read-out each one named (None: none)."""
+
+    readout = "expectation"
 
     def __init__(self, max_blocks: int = 20) -> None:
         self.max_blocks = max_blocks
         self.calls: list[tuple[list[list[float]], str]] = []
+        self.readouts: list[str | None] = []
 
-    def predict(self, world: list[list[float]], instruction: str) -> dict:
+    def predict(
+        self, world: list[list[float]], instruction: str, readout: str | None = None
+    ) -> dict:
         self.calls.append((world, instruction))
+        self.readouts.append(readout)
         if "fail:value" in instruction:
             raise ValueError("this model only takes blocks on the table")
         if "fail:crash" in instruction:
@@ -99,6 +106,8 @@ class FakePredictor:
             "reference_probs": peaked(reference, 0.6),
             "offset": [BLOCK_LENGTH, 0.0, 0.0],
             "target": [x + BLOCK_LENGTH, y, z],
+            "placed_target": [x + BLOCK_LENGTH, y, z],
+            "readout": readout or self.readout,
             "unknown_words": [w for w in words if w.startswith("zz")],
             "source_word_weights": [[w, 1.0 / (1 + i)] for i, w in enumerate(words)],
         }

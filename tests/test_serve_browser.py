@@ -251,3 +251,19 @@ def test_bad_input_shows_error(page) -> None:
     page.click("#predict")
     page.wait_for_selector("#pred-target")
     assert error.is_hidden()
+
+
+def test_placed_block_is_drawn_and_the_readout_switch_is_sent(page) -> None:
+    page.click("#predict")
+    page.wait_for_selector("#pred-placed")
+    source, tx, tz = expected(WORLD_A)
+    placed = page.locator("#pred-placed")
+    assert float(placed.get_attribute("data-x")) == pytest.approx(tx, abs=1e-9)
+    assert float(placed.get_attribute("data-z")) == pytest.approx(tz, abs=1e-9)
+    assert "Placed target" in page.inner_text("#result")
+    # The switch offers the server's own read-out first, then each one; changing it predicts
+    # again with the read-out named in the request.
+    options = page.locator("#readout option").all_inner_texts()
+    assert options == ["default (expectation)", "expectation", "most-probable"]
+    page.select_option("#readout", "most-probable")
+    expect(page.locator("#result")).to_contain_text("most-probable")

@@ -3,13 +3,16 @@
 Routes:
 
 - ``GET /``: the page (plain HTML/JS/CSS that loads nothing from the network).
-- ``GET /api/health``: ``{"status": "ok", "max_blocks": N, "splits": [...]}`` and the board's
+- ``GET /api/health``: ``{"status": "ok", "max_blocks": N, "splits": [...]}``, the board's
   geometry from `blockmover.constants` (``block_length``, ``table_y``, ``board_half_extent``),
-  which the page draws with.
+  which the page draws with, the read-outs a request may name (``readouts``) and the one used
+  when it names none (``readout``: the predictor's, null if it does not say).
 - ``GET /api/scenes?split=dev``: ``{"split": "dev", "splits": [...], "ids": [...]}``.
 - ``GET /api/scenes/{split}/{index}``: one example ``{"id", "world", "instruction",
   "true_source", "true_target", "split", "index"}``.
-- ``POST /api/predict`` with a `PredictRequest`: a `PredictResponse`.
+- ``POST /api/predict`` with a `PredictRequest`: a `PredictResponse`, with the raw ``target``
+  and the ``placed_target`` beside it; the request's optional ``readout`` (``expectation`` or
+  ``most-probable``) chooses how the target is read.
 
 Every error answer is JSON ``{"error": "<readable message>"}``, and the OpenAPI schema
 (``/openapi.json``) lists each of them. FastAPI's defaults would answer 422 to most of these; the
@@ -41,7 +44,7 @@ import time
 from collections.abc import Awaitable, Callable, Iterable, Mapping, MutableMapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, get_args
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -55,6 +58,7 @@ from blockmover.serve.schemas import (
     ErrorResponse,
     PredictRequest,
     PredictResponse,
+    Readout,
     describe_errors,
 )
 from blockmover.worlds import check_world
@@ -90,7 +94,8 @@ class Predictor(Protocol):
 
     def predict(self, world: list[list[float]], instruction: str) -> dict:
         """Return plain JSON types with at least `PredictResponse`'s fields; may raise
-        ``ValueError`` with a message for the user."""
+        ``ValueError`` with a message for the user. A request that names a read-out calls it
+        with the keyword ``readout`` too (``"expectation"`` or ``"most-probable"``)."""
         ...
 
 
@@ -330,6 +335,8 @@ def create_app(
         raise ValueError(f"the body timeout is a number of seconds above 0, not {body_timeout}")
     scene_map: dict[str, list[dict]] = {str(k): list(v) for k, v in (scenes or {}).items()}
     max_blocks = max(1, min(MAX_BLOCKS, int(getattr(predictor, "max_blocks", MAX_BLOCKS))))
+    default_readout = getattr(predictor, "readout", None)
+    default_readout = default_readout if isinstance(default_readout, str) else None
     # Every prediction runs on this one thread, models not being assumed thread-safe, and with
     # one intra-op thread: from a thread other than the one that loaded the model, torch's
     # two-thread OpenMP regions made a prediction 2x slower (issue 14, 2 cores: 5.9-6.1 ms
@@ -387,6 +394,8 @@ def create_app(
             "block_length": BLOCK_LENGTH,
             "table_y": TABLE_Y,
             "board_half_extent": BOARD_HALF_EXTENT,
+            "readouts": list(get_args(Readout)),
+            "readout": default_readout,
             "scenes_note": scenes_note,
         }
 
@@ -408,9 +417,14 @@ def create_app(
             )
         return {"id": str(index), **examples[index], "split": split, "index": index}
 
-    def _predict_timed(world: list[list[float]], instruction: str) -> tuple[Any, float]:
+    def _predict_timed(
+        world: list[list[float]], instruction: str, readout: str | None
+    ) -> tuple[Any, float]:
         start = time.perf_counter()
-        result = predictor.predict(world, instruction)
+        # Only a request that names a read-out passes one: a predictor without the keyword
+        # still answers every other request.
+        asked = {} if readout is None else {"readout": readout}
+        result = predictor.predict(world, instruction, **asked)
         return result, (time.perf_counter() - start) * 1000.0
 
     @app.post(
@@ -426,7 +440,11 @@ def create_app(
             raise _ApiError(422, str(exc)) from None
         try:
             result, elapsed_ms = await asyncio.get_running_loop().run_in_executor(
-                predict_thread, _predict_timed, request.world, request.instruction
+                predict_thread,
+                _predict_timed,
+                request.world,
+                request.instruction,
+                request.readout,
             )
         except ValueError as exc:
             raise _ApiError(422, str(exc) or "the model cannot take this world") from None

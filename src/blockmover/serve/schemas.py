@@ -10,7 +10,7 @@ with one is not sent (the app answers 503).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema
 
@@ -83,8 +83,15 @@ def _check_instruction(instruction: str) -> str:
     return instruction
 
 
+Readout = Literal["expectation", "most-probable"]
+"""How the target is read (`blockmover.predict.READOUTS`): E[R] + mu_o, or the most probable
+reference + mu_o."""
+
+
 class PredictRequest(BaseModel):
-    """Body of ``POST /api/predict``: numbers must be JSON numbers, text a JSON string."""
+    """Body of ``POST /api/predict``: numbers must be JSON numbers, text a JSON string.
+    ``readout`` is optional: null or absent means the server's (``serve --readout``, else the
+    run's own)."""
 
     model_config = ConfigDict(strict=True, extra="ignore", allow_inf_nan=False)
 
@@ -92,11 +99,13 @@ class PredictRequest(BaseModel):
     instruction: Annotated[
         str, AfterValidator(_check_instruction), WithJsonSchema(INSTRUCTION_SCHEMA)
     ]
+    readout: Readout | None = None
 
 
 class PredictResponse(BaseModel):
-    """Answer of ``POST /api/predict``: DESIGN.md's prediction fields, any extra fields the
-    predictor gives, and the time the prediction took."""
+    """Answer of ``POST /api/predict``: DESIGN.md's prediction fields, the placed target (the
+    nearest pose a block can occupy; null only from a predictor that does not place), any extra
+    fields the predictor gives, and the time the prediction took."""
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
@@ -106,6 +115,7 @@ class PredictResponse(BaseModel):
     reference_probs: list[Coordinate]
     offset: Block
     target: Block
+    placed_target: Block | None = None
     unknown_words: list[str] = []
     elapsed_ms: Coordinate
 

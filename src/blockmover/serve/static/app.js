@@ -34,6 +34,7 @@
   const exampleSel = $("#example");
   const instructionBox = $("#instruction");
   const predictBtn = $("#predict");
+  const readoutSel = $("#readout");
   const resultBox = $("#result");
   const errorBox = $("#error");
 
@@ -203,12 +204,29 @@
       svg("rect", { id: "pred-reference", "data-index": ref, x: sx - HALF - 0.018, y: sy - HALF - 0.018, width: SIDE + 0.036, height: SIDE + 0.036, class: "ref-mark" }, g);
     }
     const t = p.target;
+    const q = p.placed_target;
     const src = p.source;
-    const hasTarget = Array.isArray(t) && t.length === 3 && t.every((v) => typeof v === "number");
+    const isPoint = (v) => Array.isArray(v) && v.length === 3 && v.every((c) => typeof c === "number");
+    const hasTarget = isPoint(t);
+    const hasPlaced = isPoint(q);
+    // The arrow goes where the block goes: the placed target when there is one.
+    const end = hasPlaced ? q : t;
     if (Number.isInteger(src) && src >= 0 && src < n) {
       const { sx, sy } = drawPos(state.world[src]);
-      if (hasTarget) svg("line", { x1: sx, y1: sy, x2: t[0], y2: -t[2], class: "move-arrow" }, g);
+      if (hasTarget) svg("line", { x1: sx, y1: sy, x2: end[0], y2: -end[2], class: "move-arrow" }, g);
       svg("circle", { id: "pred-source", "data-index": src, cx: sx, cy: sy, r: 0.108, class: "pred-mark" }, g);
+    }
+    if (hasPlaced) {
+      // The placed block, drawn as blocks are (stacked ones nudged), with its level.
+      const lv = level(q[1]);
+      const { sx, sy } = drawPos(q);
+      const grp = svg("g", { id: "pred-placed", class: "placed", "data-x": q[0], "data-y": q[1], "data-z": q[2], "data-level": lv, transform: `translate(${sx} ${sy})` }, g);
+      svg("title", {}, grp).textContent = `placed target: x=${fmt(q[0])} y=${fmt(q[1])} z=${fmt(q[2])} m, level ${lv}`;
+      svg("rect", { x: -HALF, y: -HALF, width: SIDE, height: SIDE, rx: 0.008, class: "placed-face" }, grp);
+      if (lv > 0) {
+        svg("circle", { cx: HALF - 0.024, cy: -HALF + 0.024, r: 0.022, class: "level-badge" }, grp);
+        svg("text", { x: HALF - 0.024, y: -HALF + 0.0355, class: "level-text", "text-anchor": "middle" }, grp).textContent = String(lv);
+      }
     }
     if (hasTarget) {
       svg("rect", { x: t[0] - HALF, y: -t[2] - HALF, width: SIDE, height: SIDE, class: "pred-ghost" }, g);
@@ -274,7 +292,14 @@
     const offBlocks = Array.isArray(off) ? off.map((v) => v / SIDE) : null;
     row(dl, "Offset", `${fmtVec(off)} m`);
     if (offBlocks) row(dl, "", `${fmtVec(offBlocks, 2)} blocks`, "sub");
-    row(dl, "Target", `${fmtVec(p.target)} m`, "pred");
+    row(dl, "Target (raw)", `${fmtVec(p.target)} m`, "pred");
+    const placed = Array.isArray(p.placed_target) ? p.placed_target : null;
+    if (placed) {
+      const dd = row(dl, "Placed target", "", "placed");
+      dd.appendChild(el("span", { id: "result-placed" }, `${fmtVec(placed)} m`));
+      dd.appendChild(el("span", { class: "prob" }, level(placed[1]) > 0 ? `level ${level(placed[1])}` : "on the table"));
+    }
+    if (typeof p.readout === "string") row(dl, "Read-out", p.readout, "sub");
 
     const truth = state.scene && !state.modified ? state.scene : null;
     if (truth) {
@@ -284,6 +309,7 @@
       if (Array.isArray(truth.true_target)) {
         row(dl, "True target", `${fmtVec(truth.true_target)} m`, "truth");
         row(dl, "Target error", `${fmt(distBlocks(p.target, truth.true_target), 2)} block lengths`);
+        if (placed) row(dl, "Placed error", `${fmt(distBlocks(placed, truth.true_target), 2)} block lengths`);
       }
     }
     const unknown = Array.isArray(p.unknown_words) ? p.unknown_words : [];
@@ -443,7 +469,9 @@
       const result = await api("/api/predict", {
         method: "POST",
         headers: { "Content-Type": "application/json" },
-        body: JSON.stringify({ world: state.world, instruction: instructionBox.value }),
+        body: JSON.stringify(Object.assign(
+          { world: state.world, instruction: instructionBox.value },
+          readoutSel && readoutSel.value ? { readout: readoutSel.value } : {})),
       });
       state.prediction = result;
       renderResult();
@@ -471,6 +499,15 @@
     }
   });
 
+  // The read-out switch: the server's own first (a request without `readout`), then each one.
+  function setReadouts(readouts, own) {
+    if (!readoutSel) return;
+    readoutSel.replaceChildren();
+    readoutSel.appendChild(el("option", { value: "" }, own ? `default (${own})` : "default"));
+    for (const r of Array.isArray(readouts) ? readouts : []) readoutSel.appendChild(el("option", { value: r }, r));
+  }
+  if (readoutSel) readoutSel.addEventListener("change", () => { if (state.prediction) predict(); });
+
   // ---------------------------------------------------------------- start
 
   async function start() {
@@ -483,6 +520,7 @@
       state.maxBlocks = health.max_blocks;
       splits = health.splits || [];
       note = health.scenes_note || "";
+      setReadouts(health.readouts, health.readout);
       drawGrid();
       setWorld(defaultWorld(), null);
       instructionBox.value = DEFAULT_INSTRUCTION;
