@@ -320,8 +320,7 @@ def evaluate(
         "placed target (the nearest pose a block can occupy): median "
         f"{format_metric('target_median', m['placed_target_median'])}, mean "
         f"{format_metric('target_mean', m['placed_target_mean'])}; can be occupied: raw "
-        f"{format_metric('occupiable_acc', m['target_occupiable'])}, placed "
-        f"{format_metric('occupiable_acc', m['placed_target_occupiable'])}"
+        f"{_percent(m['target_occupiable'])}, placed {_percent(m['placed_target_occupiable'])}"
         + (f" (read-out {escape(readout)})" if readout else ""),
         highlight=False,
     )
@@ -711,6 +710,10 @@ def serve(
         body_timeout=body_timeout,
         scenes_note=note,
     )
+
+
+def _percent(fraction: float | None) -> str:
+    return "" if fraction is None else f"{100 * fraction:.1f}%"
 
 
 def _cells(row: dict) -> list[str]:

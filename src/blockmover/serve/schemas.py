@@ -116,6 +116,7 @@ class PredictResponse(BaseModel):
     offset: Block
     target: Block
     placed_target: Block | None = None
+    readout: Readout | None = None  # the read-out the target was read by
     unknown_words: list[str] = []
     elapsed_ms: Coordinate
 
