@@ -145,7 +145,7 @@ def _place(
     )  # (B, X, Z): squared distance to the target
     distance = np.where(stable & on_board, np.sqrt(gap), np.inf)  # (B, X, Z)
 
-    size, nx, nz = distance.shape
+    size = distance.shape[0]
     xs = np.broadcast_to(cx[:, :, None], distance.shape).reshape(size, -1)  # (B, X*Z)
     zs = np.broadcast_to(cz[:, None, :], distance.shape).reshape(size, -1)
     ys = height.reshape(size, -1)
