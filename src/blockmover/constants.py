@@ -12,6 +12,9 @@ BLOCK_LENGTH = 0.1524
 TABLE_Y = BLOCK_LENGTH / 2
 """Metres: the height y of a block standing on the table (0.0762; +BLOCK_LENGTH per level)."""
 
+LABELED_TABLE_Y = 0.1
+"""Metres: the height y of a block of the labeled data (digits, logos) on its table."""
+
 BOARD_HALF_EXTENT = 1.0
 """Metres, centre to edge: the board is |x|, |z| <= this (block centres in the data stay within
 0.80). The corner and edge features use it (`model.board_half_extent`), and so do the pictures."""
