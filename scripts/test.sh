@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The test suite on a fresh machine: install, lint, check formatting and types, then pytest. Where apt is usable (root on
+# The test suite on a fresh machine: install, lint, check formatting and types, build the documentation
+# site (strict: a broken link or a missing API name fails it), then pytest. Where apt is usable (root on
 # Debian), Debian's chromium is installed so the browser test of the page runs instead of skipping.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,4 +12,5 @@ fi
 .venv/bin/ruff check src tests benchmarks
 .venv/bin/ruff format --check src tests benchmarks
 .venv/bin/mypy
+NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --site-dir "${BLOCKMOVER_SITE:-site}"
 .venv/bin/python -m pytest -q "$@"
