@@ -18,8 +18,8 @@ counts nothing for `nn.LSTM` on the CPU. Every op of these models is per instruc
 instruction of each (length, blocks) shape is counted and multiplied by how many share it.
 
 The bench uses only the package's public functions, so the same file measures an older commit
-(`PYTHONPATH=OLD/src python benchmarks/bench.py ...`), which is how the README's baseline column
-was made.
+(`PYTHONPATH=OLD/src python benchmarks/bench.py ...`): two versions compare only in readings
+alternated on one machine (docs/speed.md).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 `blockmover.load(RUN_DIR).predict(world, instruction)` (no RUN_DIR: the shipped `best`
 weights) over the first test instructions, after ten to warm up; prints the best pass's
 milliseconds per instruction. One number a process, so that alternating processes of two
-codes compare them on the same drifting machine (README "Speed"). Not a test.
+codes compare them on the same drifting machine (docs/speed.md). Not a test.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ block nearest the guessed position (how an xyz-predicting baseline gets a block)
 distances are printed: `source_mean`/`source_median`, from the nearest block to the gold block
 (DESIGN's metric, what Table 2 reports for our baselines), and `position_mean`/`position_median`,
 from the guessed position itself to the gold block, unsnapped (how the original's
-`Evaluation.java` scores a predicted source position; README "Deviations and choices").
+`Evaluation.java` scores a predicted source position; docs/deviations.md).
 
 - `centroid`: the mean of the world's blocks, for the source and the target (its source block
   is the world's most central block).

@@ -8,7 +8,7 @@ seed S of the other. For each instruction the difference B - A (correct or not; 
 is averaged over the seeds, and its 95% interval comes from `metrics.bootstrap_moves`: the moves
 are resampled (2000 times, seed 0), the 9 instructions of a move together; a second interval
 resamples whole scenes (the moves of a world together), the honest one for a claim about new
-worlds. This is the protocol of README "Beyond the paper". Scores are cached in each run folder
+worlds. This is the protocol of docs/best.md. Scores are cached in each run folder
 (`tables.run_errors`).
 
 With `--folds K` the runs are the scene-grouped k-fold inside train (`train.folds=K`), named

@@ -1,5 +1,5 @@
 """Copy runs' `best` weights with another `loss.readout` in their config: the same weights, read
-out another way, to score without training (issue 13; README "The rows below the paper").
+out another way, to score without training (issue 13; docs/fidelity.md).
 
     python scripts/readout_copy.py KFOLD/sm KFOLD/smpost expectation --folds 4 [--seeds 0]
     python scripts/compare_runs.py KFOLD/sm KFOLD/smpost --folds 4 --seeds 0

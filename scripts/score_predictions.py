@@ -2,7 +2,7 @@
 
     python scripts/score_predictions.py preds.jsonl
 
-`preds.jsonl` is what `blockmover predict --split S --output preds.jsonl` writes (DESIGN.md
+`preds.jsonl` is what `blockmover predict --split S --output preds.jsonl` writes (docs/design.md,
 "Interfaces"). Source accuracy compares each row's `source` with `true_source`; the target
 distances are recomputed from `target` and `true_target` in block lengths (0.1524 world units), so
 the numbers do not trust the file's own error fields (they are checked against them, though).

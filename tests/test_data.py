@@ -1,4 +1,4 @@
-"""The loader against the facts in DESIGN.md, on the real files."""
+"""The loader against the facts in docs/design.md, on the real files."""
 
 from __future__ import annotations
 

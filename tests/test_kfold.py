@@ -1,4 +1,4 @@
-"""The scene-grouped k-fold inside train and the weight average (README "Beyond the paper")."""
+"""The scene-grouped k-fold inside train and the weight average (docs/best.md)."""
 
 from __future__ import annotations
 

@@ -435,10 +435,10 @@ def reproduce_command(
     the paper's numbers and 95% bootstrap intervals over moves.
 
     Time: each run takes minutes on one core, so --seeds 8 (72 runs) takes
-    hours on a small machine (README "Tables 1 and 2" has a measured one).
+    hours on a small machine (docs/results.md has a measured one).
     With every run trained it only scores them.
 
-    `--configs best` trains our `best` config (README "Beyond the paper") and
+    `--configs best` trains our `best` config (docs/best.md) and
     adds its rows to both tables: its seeds, and on test its 8-ensemble.
     """
     from blockmover.runner import reproduce

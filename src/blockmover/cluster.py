@@ -8,7 +8,7 @@ is an optional dependency (`pip install 'blockmover[ray]'`) and importing it cos
 A run folder is the checkpoint: a task that Ray retries after its worker or node died calls
 `train()` on the same folder, which resumes after its last finished epoch. Two writers on one
 folder are impossible because `train()` holds the folder's `flock`; that needs a shared
-filesystem whose locks reach every node (NFSv4, Lustre, GPFS, CephFS do; README "On a cluster").
+filesystem whose locks reach every node (NFSv4, Lustre, GPFS, CephFS do; docs/reproduce.md).
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def ray_session(address: str | None = None) -> Iterator[Any]:
                 address="local",  # a new Ray, even if `ray start` runs one here (--address auto)
                 num_cpus=os.cpu_count() or 1,
                 object_store_memory=LOCAL_OBJECT_STORE,
-                include_dashboard=False,  # the command shows its own progress; README says how
+                include_dashboard=False,  # the command shows its own progress; docs/reproduce.md says how
                 # Ray starts its workers at nice 15 so that its daemons stay responsive; here the
                 # workers are the work (the subprocess trainers before them ran at 0), and at 15
                 # every other process, the driver's display included, takes a core from them.
@@ -97,7 +97,7 @@ def check_address(address: str | None, timeout: float = 10.0) -> None:
     except OSError as err:
         raise InputError(
             f"--address {address}: nothing answers there ({err.strerror or err}); start the "
-            "cluster's head with `ray start --head` and give its address (README 'On a cluster')"
+            "cluster's head with `ray start --head` and give its address (docs/reproduce.md, 'On a cluster')"
         ) from None
 
 
@@ -167,7 +167,7 @@ def check_shared(ray: Any, folders: Sequence[Path], timeout: float = 120.0) -> N
                         f"{folder} is not shared with node {nodes.get(node, '?')} "
                         f"({node[:8]}): {problem}. On a cluster the runs folder must be one "
                         "path every node mounts, on a shared filesystem with POSIX locks "
-                        "(README 'On a cluster'); give it with --runs"
+                        "(docs/reproduce.md, 'On a cluster'); give it with --runs"
                     )
         finally:
             for path in folder.glob(f".shared-{token}*"):

@@ -157,7 +157,7 @@ class PartSelection(Choice):
 
 class Precision(Choice):
     """`train.precision`: the arithmetic of the training step's forward pass (`train.PRECISIONS`;
-    issue 14, beyond the paper). Scoring, prediction and the weights stay float32."""
+    beyond the paper). Scoring, prediction and the weights stay float32."""
 
     FP32 = "fp32"  # float32 throughout (the paper's tables)
     BF16 = "bf16"  # torch.autocast to bfloat16: matrix products, convolutions and the LSTM in
@@ -166,7 +166,7 @@ class Precision(Choice):
 
 class AdamKernel(Choice):
     """`train.adam_kernel`: which of torch's Adam kernels makes the update (`optim.ADAM_KERNELS`;
-    issue 14, beyond the paper). Both compute Adam's update; they differ only in float rounding."""
+    beyond the paper). Both compute Adam's update; they differ only in float rounding."""
 
     SINGLE_TENSOR = "single-tensor"  # torch.optim.Adam's numbers on a CPU (the paper's tables)
     FUSED = "fused"  # one pass over each tensor: several times faster, other rounding
@@ -197,7 +197,7 @@ class Selection(Choice):
 
 
 class GlobalNoise(Choice):
-    """`train.global_noise_on`: what the per-instruction shift moves (README "Deviations")."""
+    """`train.global_noise_on`: what the per-instruction shift moves (docs/deviations.md)."""
 
     TARGET = "target"  # the paper: only the continuous target position
     WORLD = "world"  # the blocks and the target together
@@ -226,7 +226,7 @@ class ModelConfig:
     feature_scale: float = 4.0  # ours (dev): block features are metres times this
     # bisk-ffn only: one-hot word positions read (Bisk 2016's 80-id input); longer ones are cut.
     max_words: int = 80
-    # Beyond the paper (README "Beyond the paper"; all off in the paper's configs):
+    # Beyond the paper (docs/best.md; all off in the paper's configs):
     relation_layers: int = 0  # layers of relation-aware attention over the blocks (relational.py)
     relation_heads: int = 4
     relational_features: bool = False  # ranks, level, column height, top flag, centre distance
@@ -235,7 +235,7 @@ class ModelConfig:
         False  # P(R = b_i) weighed by 1 - P(S = b_i): the reference is another block
     )
     block_offset: bool = False  # the offset MLP also reads each candidate reference block
-    # last-hidden only (README "Deviations and choices"; issue 13 compares the two):
+    # last-hidden only (docs/deviations.md; docs/fidelity.md compares the two):
     last_hidden_context: LastHiddenContext = LastHiddenContext.TANH
 
 
@@ -277,8 +277,8 @@ class TrainConfig:
     # trained (ours; 1 keeps every train word and leaves the unknown embedding untrained).
     vocab_min_count: int = 1
     threads: int = 0  # 0: torch's default (all cores)
-    precision: Precision = Precision.FP32  # ours (issue 14): bf16 autocast of the forward pass
-    adam_kernel: AdamKernel = AdamKernel.SINGLE_TENSOR  # ours (issue 14): torch's fused Adam?
+    precision: Precision = Precision.FP32  # ours: bf16 autocast of the forward pass
+    adam_kernel: AdamKernel = AdamKernel.SINGLE_TENSOR  # ours: torch's fused Adam?
     # Beyond the paper: probability of the left/right mirror augmentation (train.mirror_batch),
     # and templated instructions added per train world (probes.synthetic_examples).
     mirror: float = 0.0
@@ -288,7 +288,7 @@ class TrainConfig:
     # weights scored, selected and saved are the running mean of the end-of-epoch weights
     # (stochastic weight averaging, Izmailov et al. 2018; `train.WeightAverage`).
     average_from: int = 0
-    # Scene-grouped k-fold inside train (README "Beyond the paper"): with folds = K > 0, the
+    # Scene-grouped k-fold inside train (docs/best.md): with folds = K > 0, the
     # train scenes of fold `fold` (`data.split_folds`) replace dev for scoring and selection,
     # and the model trains on the other K - 1 folds. 0: the paper's train/dev split.
     folds: int = 0

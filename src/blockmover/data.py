@@ -114,7 +114,7 @@ def split_folds(
     """(training part, held-out part) of a scene-grouped k-fold: the scenes, sorted by name, go
     to folds in turn (scene i to fold i mod `folds`), and fold `fold` is held out. All moves and
     instructions of a scene stay together, so the held-out scenes are new worlds, as dev's are.
-    Beyond the paper: the steadier second check of README "Beyond the paper"."""
+    Beyond the paper: the steadier second check of docs/best.md."""
     scenes = sorted({ex.scene for ex in examples})
     if not 2 <= folds <= len(scenes) or not 0 <= fold < folds:
         raise DataError(
@@ -238,8 +238,8 @@ class Batch:
 
 
 CHUNK = 64
-"""Rows per forward pass in `predict` and in dev scoring (128 before issue 14). On the 2-core
-Xeon, 64 ran the 720 test instructions of `full` in 0.26-0.29 s against 0.30-0.36 s at 128 and
+"""Rows per forward pass in `predict` and in dev scoring. On a 2-core
+CPU, 64 ran the 720 test instructions of `full` in 0.26-0.29 s against 0.30-0.36 s at 128 and
 0.45 s at 256: a chunk's convolution maps stay in cache. The predictions were bit for bit those
 of 128 on dev for the seed-0 runs of the nine paper configs, the two Bisk baselines and `best`,
 and on test for all of them but dual and `best` (|difference| <= 1.3e-6: products blocked

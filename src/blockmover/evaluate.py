@@ -86,7 +86,7 @@ def reference_accuracy(batch: Batch, prediction: Prediction) -> dict[str, float 
 
 
 def prediction_rows(result: SplitResult) -> list[dict]:
-    """One JSON-ready dict per instruction (DESIGN.md "Interfaces"), plus its errors."""
+    """One JSON-ready dict per instruction (docs/design.md, "Interfaces"), plus its errors."""
     rows = []
     pred = result.prediction
     for i, ex in enumerate(result.examples):

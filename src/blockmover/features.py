@@ -4,7 +4,7 @@ For every block: its 3D coordinates; the Euclidean distance to each of the board
 4 edges (in the table plane, x and z); and one flag, "part of a stack". Computed for a whole
 batch at once.
 
-Choices the paper leaves open (README "Deviations and choices"):
+Choices the paper leaves open (docs/deviations.md):
 - The board is the square |x|, |z| <= `board_half_extent` (1.0 m by default; block centres in
   the data stay within 0.80 m). Corner and edge distances use that square.
 - Features are in metres, which keeps every value within a few units of zero for the sigmoid

@@ -11,7 +11,7 @@
 - The annealing schedule (section "Training Details"): expectation loss, then N = 20, 15, 10, 8,
   6, 5, 4, 3, 2, 1.
 
-Choices (README "Deviations and choices"): L_N uses the Euclidean norm (its N -> infinity limit is
+Choices (docs/deviations.md): L_N uses the Euclidean norm (its N -> infinity limit is
 ||t_gt - t_E||, the paper's "expectation loss with L1 norm"); the schedule's stage lengths, K and
 sigma are config values chosen on dev.
 

@@ -1,8 +1,8 @@
-"""Adam, as torch.optim.Adam computes it, without torch.optim.Optimizer (issue 14: start-up).
+"""Adam, as torch.optim.Adam computes it, without torch.optim.Optimizer (for start-up time).
 
 The paper trains with Adam (section "Training Details"). torch.optim.Adam's constructor
 (`Optimizer.add_param_group`, wrapped by `torch._disable_dynamo`) and its `step` import
-torch._dynamo, which took about 1 s of a trainer's start on the Xeon machine (README "Speed"):
+torch._dynamo, which takes about 1 s of a trainer's start (docs/speed.md):
 most of what a trainer spent between `import torch` and its first epoch. `Adam` below keeps the
 same state and makes the call that `torch.optim.Adam.step` makes, `torch.optim.adam.adam`
 (torch's own update, not a re-implementation), with torch's foreach kernel where torch.optim.Adam
@@ -34,7 +34,7 @@ single-tensor loop (a Python loop of element-wise ops per tensor, memory-bound).
 with torch's foreach kernel, which on a CPU runs the same per-tensor kernels in a C++ loop. The
 parameters are the same bit for bit (`tests/test_optim.py`), and a step is 0.3-1.5 ms faster for
 `full`'s 18 tensors and `best`'s 73 (`benchmarks/adam_kernels.py`, whose `loop` is the Python
-loop; README "Speed", sixth stop). In whole epochs of `best` that is below the machine's drift.
+loop; docs/speed.md). In whole epochs of `best` that is below the machine's drift.
 
 `fused` makes one pass over each tensor (1.1-1.8 ms a step), its parameters within ~3e-8 of the
 loop's after 40 steps."""

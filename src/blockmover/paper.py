@@ -2,9 +2,9 @@
 
 A row names its label, the configs whose runs make it and how (mean over seeds, or their
 ensemble), the metrics it reports and the paper's numbers: source accuracy as a fraction,
-distances in block lengths, None where the paper gives no number. Table 2 opens with DESIGN.md's
+distances in block lengths, None where the paper gives no number. Table 2 opens with docs/design.md's
 floors (`blockmover.floors`), which no run makes. Each table ends with the "beyond the paper" rows
-of our `best` config (issue 12): Table 1 its dev row, Table 2 its seeds and its 8-ensemble, whose
+of our `best` config: Table 1 its dev row, Table 2 its seeds and its 8-ensemble, whose
 targets are the members' mean (fixed in advance, not chosen on dev).
 """
 
@@ -25,7 +25,7 @@ def _paper(acc, src_median, src_mean, tgt_median, tgt_mean) -> dict[str, float |
 
 _NONE = _paper(None, None, None, None, None)
 BEYOND = "Beyond the paper: "
-"""The label prefix of the rows that are ours (README "Beyond the paper"), made only when
+"""The label prefix of the rows that are ours (docs/best.md), made only when
 `reproduce --configs` names their configs; the paper has no number for them."""
 
 

@@ -6,7 +6,7 @@ r* + mu_o. The source is argmax P(S).
 
 Ensembles (section "Final Test Results", 8-model ensembles): source probabilities and reference
 probabilities are averaged over members; the target is the mean of the members' targets (chosen
-on dev against the alternative of re-deriving it from the averaged distributions; README), or
+on dev against the alternative of re-deriving it from the averaged distributions; docs/deviations.md), or
 their elementwise median (`combine="median"`); `blockmover reproduce` picks between the two on dev.
 """
 
@@ -56,8 +56,8 @@ class TrainedModel:
 
 
 def shipped_run() -> Path:
-    """The run folder of the `best` weights that ship inside the package (seed 0; README "Beyond
-    the paper"): what `blockmover.load()`, `predict`, `evaluate` and `serve` use without one."""
+    """The run folder of the `best` weights that ship inside the package (seed 0;
+    docs/best.md): what `blockmover.load()`, `predict`, `evaluate` and `serve` use without one."""
     folder = Path(str(resources.files("blockmover") / "weights" / "best"))
     if not (folder / BEST).is_file():
         raise RunError(
@@ -101,7 +101,7 @@ class _ShapesOnly(TorchFunctionMode):
     """Skips `normal_` (nn.Embedding's initialiser) while a skeleton is built on the meta device.
 
     On meta tensors `normal_` runs through torch._refs, whose first use imports torch._dynamo:
-    about 1 s of `blockmover.load()` on the Xeon machine, more than the rest of loading. A
+    about 1 s of `blockmover.load()`, more than the rest of loading. A
     skeleton's values are never read, and meta tensors draw no random numbers, so nothing else
     changes."""
 

@@ -247,7 +247,7 @@ EXTENDED = Grammar(
     ),
     # "above" / "below" are the board's +z / -z, as in the data: of the train moves whose target
     # is one block from a block along z only, "above" is +z 38 times and -z 5, "below" -z 30 and
-    # +z 5 (README "Deviations and choices").
+    # +z 5 (docs/deviations.md).
     relations=_more(
         RELATIONS,
         {

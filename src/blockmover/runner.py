@@ -52,7 +52,7 @@ TABLE_CONFIGS = (
 )
 BEYOND_PAPER = ("best",)  # configs of our own rows: trained only when --configs names them
 # The other configs, longest run first, so that each seed's short runs fill the lanes last and the
-# final run leaves the other lane idle for as short a time as possible (measured times: README).
+# final run leaves the other lane idle for as short a time as possible (measured times: docs/results.md).
 LONGEST_FIRST = (
     "non-joint",
     "sampling-vanilla",

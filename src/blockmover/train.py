@@ -8,7 +8,7 @@ dev selection score is kept as `best.safetensors` (the test split is never read 
 ends by saving weights, optimizer and random state, so a run killed at any point resumes from
 its last finished epoch with the same numbers.
 
-Noise (README "Deviations and choices"): the local noise, N(0, 0.1 block) in x and z, moves
+Noise (docs/deviations.md): the local noise, N(0, 0.1 block) in x and z, moves
 every block independently. The global noise, N(0, 1.0 block) in x and z, is one shift per
 instruction added, as the paper says, "only to the continuous target position variable"
 (`train.global_noise_on: target`); `world` instead shifts the blocks and the target together.
@@ -157,7 +157,7 @@ PRECISIONS: dict[Precision, Callable[[torch.device], AbstractContextManager[Any]
     Precision.FP32: lambda device: nullcontext(),
     Precision.BF16: lambda device: torch.autocast(device.type, dtype=torch.bfloat16),
 }
-"""`train.precision` -> the context the training step's forward pass runs in (issue 14; the
+"""`train.precision` -> the context the training step's forward pass runs in (the
 weights, Adam's state, the loss and every dev score stay float32)."""
 
 
@@ -195,7 +195,7 @@ mean: the two rows "Non-Joint Training for Source / for Target" of Table 1)."""
 
 class PartChoice:
     """The best epoch of each part of a two-model family, and the weights made of each part's
-    best epoch (`train.part_selection: separate`; ours, issue 13). A part's tensors are the
+    best epoch (`train.part_selection: separate`; ours). A part's tensors are the
     state-dict entries under its attribute name (`source_model.`, `target_tower.`, ...); the
     parts hold every tensor of the model."""
 
@@ -671,7 +671,7 @@ def _write_run_files(
 
 def _resumable(values: dict[str, Any]) -> dict[str, Any]:
     """A resumed run may be given more epochs or another thread count (from then on its numbers
-    are those of that count, which changes the kernels' sums: README "Speed"); every other
+    are those of that count, which changes the kernels' sums: docs/speed.md); every other
     setting must match."""
     free = ("epochs", "threads")
     return {**values, "train": {k: v for k, v in values["train"].items() if k not in free}}

@@ -16,7 +16,7 @@ prediction easier to read:
 * every block shows its stack level: a darker fill (without probabilities) and a darker, thicker
   edge for higher levels, and the level number written in the block when it is above 1.
 
-Axes follow the data (see DESIGN.md, "The data"): x grows to the right, z grows towards the top
+Axes follow the data (see docs/design.md, "The data"): x grows to the right, z grows towards the top
 of the image, y is height (`constants.TABLE_Y` on the table, +`BLOCK_LENGTH` per stacked level).  The board is
 drawn as the square of half side `constants.BOARD_HALF_EXTENT`.  Every mark (circles, crosses,
 outlines) is drawn from one table, `MARKS`, which also makes the legend.

@@ -1,6 +1,6 @@
 # Beyond the paper: the full model plus the levers that helped on dev and on the k-fold inside
-# train (README "Beyond the paper", where every candidate's numbers are). Each key is one lever;
-# all are off in the paper's configs. `best` as first frozen (v1, whose test numbers the README
+# train (docs/best.md, where every candidate's numbers are). Each key is one lever;
+# all are off in the paper's configs. `best` v1 (whose test numbers docs/best.md
 # keeps) is this with train.synthetic=4 and train.synthetic_grammar=base.
 name: best
 model:

@@ -3,7 +3,7 @@
 # dropout 0.5, the epoch picked by the dev loss. See model/baselines.py.
 # Ours: batches of 128 and 10 epochs (the original: 100). The one-hot layer has ~20M weights per
 # tower, so Adam's dense update dominates a step and larger batches make fewer of them; the dev
-# loss is lowest after the first epoch or two (README "What the tables say"), so more epochs
+# loss is lowest after the first epoch or two (docs/results.md), so more epochs
 # would only cost time.
 name: bisk-ffn
 model:

@@ -3,7 +3,7 @@ name: sampling-vanilla
 loss:
   target: sampling
   anneal: false
-  # The annealed model's read-out (sampling.yaml, issue 13), so that the footnote's comparison
+  # The annealed model's read-out (sampling.yaml), so that the footnote's comparison
   # differs in the annealing alone.
   readout: expectation
 train:

@@ -3,10 +3,10 @@ name: sampling
 loss:
   target: sampling
   anneal: true
-  # Ours (issue 13): the target is read out as E[R] + mu_o, not r* + mu_o; the paper leaves the
+  # Ours: the target is read out as E[R] + mu_o, not r* + mu_o; the paper leaves the
   # read-out of its sampling numbers open. Chosen on the scene-grouped k-fold inside train: the
   # same weights (4 folds, seed 0) read out by expectation give a target mean 0.21 lower, 95%
-  # interval [-0.24, -0.17] (README "The rows below the paper"). `Result.reference` still names
+  # interval [-0.24, -0.17] (docs/fidelity.md). `Result.reference` still names
   # the one most probable reference block.
   readout: expectation
 train:

@@ -14,7 +14,7 @@ only their own): the outputs of roles not asked for are None. The CNN module, wh
 are most of a training step's time, then computes only the asked roles' filters; the others
 compute every role and drop the rest (their role work is a few small matrix products).
 
-What "own context parameters" is for each module (README "Deviations and choices"):
+What "own context parameters" is for each module (docs/deviations.md):
 - cnn: each role has its own convolution filters; h_CNN^role is scored by the shared W_A and
   h_CNN^offset feeds the offset MLP (the paper's mu_o = W_2 sigma(W_1 h_CNN + a_1) + a_2).
 - last-hidden: each role has its own tanh(W_role h_m + b_role); the paper's bare c_i^T W_A h_m
@@ -130,8 +130,7 @@ class CnnAttention(nn.Module):
 
         max_t ReLU(m_t) over the real words is computed as ReLU(max_t m_t), padding set to -inf
         in place: ReLU is monotone, so the values are the same bit for bit and so are the
-        gradients (ties split alike), with two fewer passes over the (B, roles * F, L) maps
-        (issue 14).
+        gradients (ties split alike), with two fewer passes over the (B, roles * F, L) maps.
         """
         batch, length, _ = hidden.shape
         # Contiguous once here, not once inside each convolution.

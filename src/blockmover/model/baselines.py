@@ -15,7 +15,7 @@ hidden state and dropout. Trained with the squared error of both positions (`los
 position` and the expectation loss, which for this head is exactly ||t - (reference + offset)||^2),
 Adam, clipping on the RNN's LSTM, and selection by the dev loss (`train.selection: dev_loss`).
 
-Departures from and choices beyond the description (README "Deviations and choices"):
+Departures from and choices beyond the description (docs/deviations.md):
 - Slots. The original put the world in a fixed 3 x 20 matrix padded with -1 and let the softmax
   learn to ignore the padding; here slots beyond the world's blocks are masked (logit -1e9), so
   no probability can fall on them. Worlds of more than `MAX_BLOCKS` (20) blocks are an error.

@@ -40,7 +40,7 @@ from blockmover.model.relational import RelationEncoder
 class SourceTargetModel(nn.Module):
     """The paper's model for one attention kind and feature set.
 
-    Beyond the paper, each off by default (README "Beyond the paper"): `relational_features`
+    Beyond the paper, each off by default (docs/best.md): `relational_features`
     appends seven features to f_{b_i}, `count_features` sixteen more; `relation_layers` > 0
     passes the block embeddings c_i through a RelationEncoder (blocks read the words and each
     other) before the bilinear scoring;
@@ -170,7 +170,7 @@ class NonJointModel(nn.Module):
 
     def clip_groups(self) -> list[list[nn.Parameter]]:
         """Each model's LSTM, a group each (`train.clip_scope` decides whether one norm spans
-        them, as before issue 13, or each model clips its own, as two separate runs would)."""
+        them, the default, or each model clips its own, as two separate runs would)."""
         return self.source_model.clip_groups() + self.target_model.clip_groups()
 
     def parts(self) -> dict[str, nn.Module]:

@@ -332,7 +332,7 @@ def create_app(
     max_blocks = max(1, min(MAX_BLOCKS, int(getattr(predictor, "max_blocks", MAX_BLOCKS))))
     # Every prediction runs on this one thread, models not being assumed thread-safe, and with
     # one intra-op thread: from a thread other than the one that loaded the model, torch's
-    # two-thread OpenMP regions made a prediction 2x slower (issue 14, 2 cores: 5.9-6.1 ms
+    # two-thread OpenMP regions make a prediction about 2x slower (on 2 cores: 5.9-6.1 ms
     # against 3.1-3.2 ms at one thread; `benchmarks/predict_threads.py`).
     predict_thread = ThreadPoolExecutor(
         max_workers=1, thread_name_prefix="blockmover-predict", initializer=_one_intra_op_thread

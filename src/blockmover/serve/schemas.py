@@ -95,7 +95,7 @@ class PredictRequest(BaseModel):
 
 
 class PredictResponse(BaseModel):
-    """Answer of ``POST /api/predict``: DESIGN.md's prediction fields, any extra fields the
+    """Answer of ``POST /api/predict``: docs/design.md's prediction fields, any extra fields the
     predictor gives, and the time the prediction took."""
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
