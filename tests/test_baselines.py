@@ -13,7 +13,7 @@ from toys import tiny_config, toy_batch
 
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Example
-from blockmover.floors import centre_floor, random_source_floor
+from blockmover.experiments.floors import centre_floor, random_source_floor
 from blockmover.losses import build_source_loss, expectation_loss, source_position_loss
 from blockmover.model import build_model
 from blockmover.model.baselines import BiskBaseline, Tower, nearest_block_logits, soft_reference

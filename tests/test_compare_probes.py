@@ -1,32 +1,23 @@
-"""scripts/compare_probes.py (issue 12): each k-fold run answers the probes of the worlds its
-fold held out, every train-world probe once, and the paired difference is B - A."""
+"""`blockmover compare --probes`: each k-fold run answers the probes of the worlds its fold held
+out, every train-world probe once, and the paired difference is B - A."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from types import SimpleNamespace
 
 import numpy as np
-import pytest
-from conftest import REPO
+from typer.testing import CliRunner
 
+import blockmover.api
+from blockmover.cli import app
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import load_split, split_folds
 from blockmover.probes import SHIPPED, read_probes
 
-sys.path.insert(0, str(REPO / "scripts"))  # compare_probes imports compare_runs
-spec = importlib.util.spec_from_file_location(
-    "compare_probes", REPO / "scripts" / "compare_probes.py"
-)
-assert spec is not None and spec.loader is not None
-compare_probes = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(compare_probes)
-
 
 def test_kfold_runs_answer_their_held_out_worlds_and_the_difference_is_b_minus_a(
-    data_dir, monkeypatch, capsys
+    data_dir, monkeypatch
 ) -> None:
     monkeypatch.setenv("BLOCKMOVER_DATA", str(data_dir))
     probes = {(p.instruction, str(p.world)): p for p in read_probes(SHIPPED)}
@@ -49,12 +40,11 @@ def test_kfold_runs_answer_their_held_out_worlds_and_the_difference_is_b_minus_a
 
         return SimpleNamespace(predict_many=predict_many)
 
-    monkeypatch.setattr(compare_probes, "load", fake_load)
-    monkeypatch.setattr(
-        sys, "argv", ["compare_probes.py", "A", "B", "--folds", "4", "--seeds", "0"]
-    )
-    compare_probes.main()
-    report = json.loads(capsys.readouterr().out)
+    monkeypatch.setattr(blockmover.api, "load", fake_load)
+    args = ["compare", "A", "B", "--probes", "--folds", "4", "--seeds", "0", "--json"]
+    result = CliRunner().invoke(app, [*args, "--data-dir", str(data_dir)])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.output)
     train = load_split("train", data_dir)
     for fold in range(4):
         held = {ex.scene for ex in split_folds(train, 4, fold)[1]}
@@ -70,13 +60,11 @@ def test_kfold_runs_answer_their_held_out_worlds_and_the_difference_is_b_minus_a
     assert np.isclose(target[0], -1.0) and np.allclose(target[2], [-1.0, -1.0])
 
 
-def test_a_missing_run_folder_exits_with_its_message(tmp_path, monkeypatch) -> None:
-    """The comparison scripts' entry point (`compare_runs.run`): the RunError's message as the
-    exit message, no traceback."""
+def test_a_missing_run_folder_is_one_error_line(tmp_path) -> None:
+    """The RunError's message as the command's one `error:` line, exit status 2."""
     missing = tmp_path / "nothing"
-    monkeypatch.setattr(sys, "argv", ["compare_probes.py", str(missing), str(missing)])
-    with pytest.raises(SystemExit) as exit_:
-        compare_probes.run(compare_probes.main)
-    message = str(exit_.value.code)
+    result = CliRunner().invoke(app, ["compare", str(missing), str(missing), "--probes"])
+    assert result.exit_code == 2
+    message = " ".join(result.output.split())
     assert message.startswith("error: ") and f"{missing}-0 is not a trained run" in message
     assert "blockmover train --out" in message

@@ -23,7 +23,7 @@ from typer.testing import CliRunner
 
 from blockmover.checkpoint import BEST, LAST, LOCK, METRICS, STATE, lock_run_folder
 from blockmover.cli import app
-from blockmover.runner import reproduce
+from blockmover.experiments.runner import reproduce
 
 pytestmark = pytest.mark.slow
 runner = CliRunner()
@@ -155,7 +155,7 @@ def test_kill_reproduce_leaves_no_trainer_and_the_rerun_reuses(
         import io
         from pathlib import Path
         from rich.console import Console
-        from blockmover.runner import reproduce
+        from blockmover.experiments.runner import reproduce
         call = {call!r}
         call.update(out=Path(call["out"]), runs=Path(call["runs"]), data_dir=Path(call["data_dir"]))
         reproduce(**call, console=Console(file=io.StringIO()), address={ray_cluster.address!r})

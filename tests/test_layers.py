@@ -19,19 +19,25 @@ PACKAGE = Path(blockmover.__file__).resolve().parent
 
 ORDER = [
     ["errors", "config", "constants", "download"],
-    ["data", "worlds", "probes"],
+    ["data", "worlds", "grammar"],
+    ["probes", "augment"],  # the probe files; training-set noise, mirroring, templated sentences
     ["features"],
     ["model"],  # the package and every module in it
     ["losses", "metrics", "optim"],
     ["checkpoint"],
+    ["selection", "resume"],  # epoch selection and weight averaging; a run folder's resume point
     ["train"],
-    ["predict", "evaluate", "floors"],
-    ["tables", "paper"],
+    ["predict", "evaluate", "floors", "experiments.floors"],
+    ["tables", "paper", "experiments.tables", "experiments.paper"],
     ["viz"],
-    ["cluster"],  # Ray: joining or starting it, the shared-folder check, the lock wait
-    ["cli", "api", "serve", "runner", "sweep"],  # serve: serve.app and serve.schemas too
+    # Ray: joining or starting it, the shared-folder check, the lock wait
+    ["cluster", "experiments.cluster"],
+    # serve: serve.app and serve.schemas too. The harness's commands sit with the API they use.
+    ["cli", "api", "serve", "runner", "sweep", "experiments"],
     ["__main__"],  # `python -m blockmover`: runs cli
 ]
+# blockmover.runner, .sweep, .cluster, .tables, .floors and .paper are the old names of the
+# experiments modules (each makes itself that module), kept at their modules' layers.
 LAYERS = {f"blockmover.{name}": layer for layer, names in enumerate(ORDER) for name in names}
 
 

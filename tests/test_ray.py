@@ -19,9 +19,9 @@ from safetensors.torch import load_file
 from toys import TINY
 
 from blockmover.checkpoint import BEST, METRICS
-from blockmover.cluster import _probe
+from blockmover.experiments.cluster import _probe
 from blockmover.config import LastHiddenContext, config_from_dict, load_config
-from blockmover.runner import (
+from blockmover.experiments.runner import (
     RunSpec,
     _Progress,
     _Running,
@@ -145,7 +145,7 @@ def test_a_retry_waits_for_the_lock_of_its_dying_predecessor(tmp_path: Path) -> 
     """wait_for_lock returns once the holder lets go, not before (here a thread of this
     process holds it for half a second through another file description)."""
     from blockmover.checkpoint import lock_run_folder
-    from blockmover.cluster import wait_for_lock
+    from blockmover.experiments.cluster import wait_for_lock
 
     held, release = threading.Event(), threading.Event()
 

@@ -18,7 +18,7 @@ from blockmover.config import config_to_dict, load_config
 from blockmover.metrics import bootstrap_moves
 from blockmover.model import build_model
 from blockmover.predict import TrainedModel, predict
-from blockmover.runner import plan_runs, reproduce
+from blockmover.experiments.runner import plan_runs, reproduce
 
 TINY_TRAIN = [*TINY, "train.epochs=2", "train.batch_size=128"]
 runner = CliRunner()
@@ -172,7 +172,7 @@ def test_cli_refuses_to_reuse_a_folder_of_another_config(reproduced, data_dir, t
 
 
 def test_best_is_planned_only_when_named(tmp_path):
-    from blockmover.runner import BEYOND_PAPER, table_configs
+    from blockmover.experiments.runner import BEYOND_PAPER, table_configs
 
     assert "best" in BEYOND_PAPER and "best" not in table_configs()  # the default set: the paper's
     assert [s.name for s in plan_runs(["full", "best"], 2, tmp_path)] == [

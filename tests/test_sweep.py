@@ -14,7 +14,7 @@ from blockmover.checkpoint import read_metrics
 from blockmover.cli import app
 from blockmover.config import config_from_dict, config_to_dict, load_config
 from blockmover.errors import ConfigError
-from blockmover.sweep import load_sweep, shipped_sweeps
+from blockmover.experiments.sweep import load_sweep, shipped_sweeps
 
 runner = CliRunner()
 TINY_BASE = textwrap.dedent("""

@@ -23,7 +23,7 @@ import blockmover
 from blockmover.config import choices_help
 from blockmover.constants import METRIC_COLUMNS
 from blockmover.errors import BlockmoverError, DataError, InputError
-from blockmover.paper import published
+from blockmover.experiments.paper import published
 
 app = typer.Typer(
     help="Understand spatial block-moving instructions: which block to move, and where "
@@ -441,7 +441,7 @@ def reproduce_command(
     `--configs best` trains our `best` config (docs/best.md) and
     adds its rows to both tables: its seeds, and on test its 8-ensemble.
     """
-    from blockmover.runner import reproduce
+    from blockmover.experiments.runner import reproduce
 
     chosen = [c.strip() for c in configs.split(",") if c.strip()] if configs else None
     report = reproduce(
@@ -507,7 +507,7 @@ def sweep_command(
     best trial's config: `blockmover train --config OUT/best-trial.yaml`.
     The test split is never read.
     """
-    from blockmover.sweep import sweep
+    from blockmover.experiments.sweep import sweep
 
     report = sweep(
         space,
@@ -540,6 +540,132 @@ def sweep_command(
         if best is None:
             err.print("no trial finished an epoch: no best trial")
         raise typer.Exit(1)
+
+
+Seeds = Annotated[str, typer.Option("--seeds", help="A seed or a range, e.g. 0 or 0-4.")]
+Folds = Annotated[
+    int,
+    typer.Option("--folds", help="The k-fold inside train: K folds of the train scenes."),
+]
+
+
+@app.command("kfold")
+@_user_errors
+def kfold_command(
+    runs_dir: Annotated[
+        Path, typer.Option("--runs", help="Folder of the k-fold run folders (NAME-foldF-S).")
+    ],
+    arms: Annotated[
+        list[str],
+        typer.Option(
+            "--arm",
+            help="NAME=CONFIG[:key=value,...], e.g. lh=last-hidden:train.epochs=40 "
+            "(repeatable; CONFIG a shipped name or a YAML path).",
+        ),
+    ],
+    folds: Folds = 4,
+    seeds: Seeds = "0",
+    jobs: Jobs = None,
+    address: Address = None,
+    overrides: Overrides = None,
+    data_dir: DataDir = None,
+    device: Device = None,
+) -> None:
+    """Train arms on the scene-grouped k-fold inside train: every fold, seed and arm.
+
+    Statistics it makes possible: each train instruction is scored once per seed by the fold run that never saw its scene,
+    so `compare --folds K` pairs arms over 28 held-out worlds (bootstrap over moves and over scenes) instead of dev's 4.
+
+    Each run RUNS/NAME-foldF-S trains on the other folds' train scenes and is
+    scored and selected on fold F in place of dev (dev and test are not
+    read), one Ray task each, as `reproduce` runs them. Finished runs are
+    reused and unfinished ones resume. Then `blockmover compare RUNS/A RUNS/B
+    --folds K` judges two arms.
+    """
+    from blockmover.experiments.kfold import kfold, seeds_of
+
+    report = kfold(
+        runs_dir,
+        arms,
+        folds=folds,
+        seeds=seeds_of(seeds),
+        jobs=jobs,
+        address=address,
+        overrides=overrides or [],
+        data_dir=data_dir,
+        device=_device(device),
+        console=err,
+    )
+    err.print(
+        f"{len(report.trained)} trained, {len(report.reused)} already done, "
+        f"{len(report.failed)} failed, in {report.seconds:.0f} s"
+    )
+    for name, why in report.failed.items():
+        err.print(f"[bold red]failed:[/] {escape(name)}: {escape(why)}", highlight=False)
+    if report.failed:
+        raise typer.Exit(1)
+
+
+@app.command("compare")
+@_user_errors
+def compare_command(
+    prefixes: Annotated[
+        list[str],
+        typer.Argument(
+            help="A B: the baseline's and the candidate's run prefixes (RUNS/full names "
+            "RUNS/full-S, or RUNS/full-foldF-S with --folds); with --curves, one or more."
+        ),
+    ],
+    split: Split = "dev",
+    seeds: Seeds = "0-4",
+    folds: Annotated[
+        int, typer.Option("--folds", help="K: the runs are the k-fold's PREFIX-foldF-S.")
+    ] = 0,
+    probes: Annotated[
+        bool, typer.Option("--probes", help="Compare on a probe file, not on a split.")
+    ] = False,
+    probe_file: Annotated[
+        Path | None,
+        typer.Option("--file", help="The probe file for --probes (default: the shipped set)."),
+    ] = None,
+    curves: Annotated[
+        bool,
+        typer.Option("--curves", help="Held-out learning curves of k-fold runs (their logs)."),
+    ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    data_dir: DataDir = None,
+) -> None:
+    """Seed-paired comparison of runs B against runs A, with bootstrap intervals.
+
+    Statistics: per instruction, B - A (source right or not, target distance) averaged over seeds paired S with S;
+    95% percentile intervals from 2000 resamples of whole moves and of whole scenes (the claim about new worlds).
+
+    On --split, on the k-fold's held-out folds (--folds K: each train
+    instruction scored by the fold run that never saw its scene), or on a
+    probe file (--probes; intervals over start states and scenes).
+    """
+    from blockmover.experiments import compare
+    from blockmover.experiments.kfold import seeds_of
+
+    chosen = seeds_of(seeds)
+    if curves:
+        report = compare.fold_curves(prefixes, folds or 4, chosen[0], data_dir)
+        typer.echo(json.dumps(report, indent=1))
+        return
+    if len(prefixes) != 2:
+        raise InputError(f"compare takes two run prefixes, A and B, not {len(prefixes)}")
+    a, b = prefixes
+    if probes or probe_file is not None:
+        from blockmover.probes import SHIPPED
+
+        report = compare.compare_probes(a, b, chosen, folds, probe_file or SHIPPED, data_dir)
+    else:
+        report = compare.compare_runs(a, b, split, chosen, folds, data_dir)
+    if as_json:
+        typer.echo(json.dumps(report, indent=1))
+    else:
+        for line in compare.summary(report):
+            out.print(line, highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -675,7 +801,7 @@ def serve(
 
 def _cells(row: dict) -> list[str]:
     """The five metrics as table cells, in the paper's column order, formatted as the tables."""
-    from blockmover.tables import cell
+    from blockmover.experiments.tables import cell
 
     return [cell(key, row.get(key)) for key in METRIC_COLUMNS]
 

@@ -1,0 +1,85 @@
+"""The harness subpackage: the old module names are the moved modules, and `compare`'s
+statistics on toy scorings (B - A, paired by seed; the intervals come from one bootstrap)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from blockmover.cli import app
+from blockmover.errors import InputError
+from blockmover.experiments import compare
+from blockmover.experiments.kfold import parse_arm, seeds_of
+from blockmover.experiments.tables import Scored
+
+
+@pytest.mark.parametrize("name", ["runner", "sweep", "cluster", "tables", "floors", "paper"])
+def test_the_old_module_names_are_the_experiments_modules(name: str) -> None:
+    old = importlib.import_module(f"blockmover.{name}")
+    assert old is importlib.import_module(f"blockmover.experiments.{name}")
+
+
+def test_arms_and_seeds_parse_and_bad_ones_name_the_option() -> None:
+    assert parse_arm("lh=last-hidden:train.epochs=40,model.dropout=0.1") == (
+        "lh",
+        ("last-hidden", ["train.epochs=40", "model.dropout=0.1"]),
+    )
+    assert seeds_of("3") == [3] and seeds_of("0-4") == [0, 1, 2, 3, 4]
+    for bad, option in (("full", "--arm"), ("=full", "--arm")):
+        with pytest.raises(InputError, match=option):
+            parse_arm(bad)
+    with pytest.raises(InputError, match="--seeds"):
+        seeds_of("a-b")
+
+
+def _scored(correct: list[int], error: list[float], moves: list[tuple[str, int]]) -> Scored:
+    errors = {"source_correct": np.array(correct, bool), "target_error": np.array(error)}
+    return Scored(
+        {"source_acc": float(np.mean(correct)), "target_mean": float(np.mean(error))}, errors, moves
+    )
+
+
+def test_compare_runs_is_b_minus_a_paired_by_seed(monkeypatch) -> None:
+    moves = [("s1", 0), ("s1", 0), ("s1", 1), ("s2", 0), ("s2", 1), ("s3", 0)]
+    runs = {
+        "A-0": _scored([0, 0, 1, 0, 0, 1], [3, 3, 3, 3, 3, 3], moves),
+        "A-1": _scored([0, 1, 1, 0, 0, 1], [2, 2, 2, 2, 2, 2], moves),
+        "B-0": _scored([1, 1, 1, 1, 0, 1], [1, 1, 1, 1, 1, 1], moves),
+        "B-1": _scored([1, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 2], moves),
+    }
+    monkeypatch.setattr(compare, "run_errors", lambda run, split, data_dir=None: runs[run])
+    monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1, 0, 1, 0], bool))
+    report = compare.compare_runs("A", "B", "dev", [0, 1])
+    source, target = report["b_minus_a"]["source_acc"], report["b_minus_a"]["target_mean"]
+    # per example, seed-averaged: source (1+1)/2, (1+0)/2, 0, 1, (0+1)/2, 0 -> mean 0.5
+    assert source[0] == pytest.approx(0.5) and target[0] == pytest.approx(-1.0)
+    assert target[1] == pytest.approx((-1.0, -1.0))  # every example moved by the same -1
+    assert report["b_minus_a_scene_interval"]["target_mean"] == pytest.approx((-1.0, -1.0))
+    low, high = source[1]
+    assert 0 <= low <= 0.5 <= high <= 1
+    assert report["A"]["source_acc"][0] == pytest.approx(np.mean([2 / 6, 3 / 6]))
+    assert report["B"]["per_seed"] == [[5 / 6, 1.0], [1.0, 2.0]]
+    lines = compare.summary(report)
+    assert "B - A source_acc: +50.0 points" in lines[3]
+
+
+def test_compare_needs_two_prefixes_and_says_so() -> None:
+    result = CliRunner().invoke(app, ["compare", "runs/full"])
+    assert result.exit_code == 2 and "two run prefixes" in result.output
+
+
+def test_compare_help_states_the_statistics() -> None:
+    result = CliRunner().invoke(app, ["compare", "--help"])
+    assert result.exit_code == 0
+    assert "averaged over seeds" in result.output and "2000 resamples" in result.output
+
+
+def test_compare_prints_json(monkeypatch) -> None:
+    fake = {"split": "dev", "seeds": [0], "folds": 0, "b_minus_a": {}}
+    monkeypatch.setattr(compare, "compare_runs", lambda *a: fake)
+    result = CliRunner().invoke(app, ["compare", "A", "B", "--seeds", "0", "--json"])
+    assert result.exit_code == 0 and json.loads(result.output) == fake
