@@ -19,8 +19,8 @@ from safetensors.torch import load_file
 from toys import TINY
 
 from blockmover.checkpoint import BEST, METRICS
-from blockmover.experiments.cluster import _probe
 from blockmover.config import LastHiddenContext, config_from_dict, load_config
+from blockmover.experiments.cluster import _probe
 from blockmover.experiments.runner import (
     RunSpec,
     _Progress,
@@ -82,9 +82,9 @@ def test_time_left_is_the_mean_duration_of_finished_runs(tmp_path: Path) -> None
 
 
 def _text(renderable) -> str:
-    console = Console(file=io.StringIO(), width=200)
-    console.print(renderable)
-    return console.file.getvalue()
+    buffer = io.StringIO()
+    Console(file=buffer, width=200).print(renderable)
+    return buffer.getvalue()
 
 
 @pytest.mark.slow
@@ -168,7 +168,7 @@ def test_a_retry_waits_for_the_lock_of_its_dying_predecessor(tmp_path: Path) -> 
 def test_fold_runs_train_each_arm_with_its_own_settings_and_fold(
     ray_cluster, tmp_path: Path, data_dir: Path
 ) -> None:
-    """`plan_fold_runs` (scripts/kfold.py): each arm's settings and each fold reach its run's
+    """`plan_fold_runs` (`blockmover kfold`): each arm's settings and each fold reach its run's
     config; a second call finds every run done."""
     settings = [*TINY, "train.epochs=1", "train.batch_size=512"]
     arms = {
