@@ -112,7 +112,7 @@ class Features(Choice):
 
 class TargetLoss(Choice):
     """`loss.target` (section "Inference: Sampling vs Expectation"): the training loss of the
-    target, and with it how a prediction is read (`model.output.TARGET_PREDICTIONS`)."""
+    target, and with it how a prediction is read (`model.output.TARGET_READOUTS`)."""
 
     EXPECTATION = "expectation"
     SAMPLING = "sampling"
@@ -174,7 +174,7 @@ class AdamKernel(Choice):
 
 class SyntheticGrammar(Choice):
     """`train.synthetic_grammar`: the templates, phrasings, descriptors and relations the
-    templated training sentences are drawn from (`probes.GRAMMARS`; beyond the paper)."""
+    templated training sentences are drawn from (`grammar.GRAMMARS`; beyond the paper)."""
 
     BASE = "base"  # the probe set's grammar: 9 descriptors, left / right / on, 4 templates
     EXTENDED = "extended"  # + more phrasings, third from an edge, rows, above / below, templates
@@ -188,7 +188,7 @@ class SourceLoss(Choice):
 
 
 class Selection(Choice):
-    """`train.selection`: the dev score that picks the epoch (`train.SELECTION`)."""
+    """`train.selection`: the dev score that picks the epoch (`selection.SELECTION`)."""
 
     COMBINED = "combined"
     SOURCE_ACC = "source_acc"
@@ -253,7 +253,7 @@ class LossConfig:
     source_weight: float = 5.0  # ours (dev): joint loss = source_weight * L_src + L_tgt
     source: SourceLoss = SourceLoss.NLL
     # Beyond the paper: weight of -log P(R in gold references), a gold reference being a block
-    # the target touches (losses.gold_references); 0 leaves R latent, as in the paper.
+    # the target touches (features.gold_references); 0 leaves R latent, as in the paper.
     reference_weight: float = 0.0
     readout: TargetReadout = TargetReadout.AUTO  # how the target is read (open in the paper)
 
@@ -279,14 +279,14 @@ class TrainConfig:
     threads: int = 0  # 0: torch's default (all cores)
     precision: Precision = Precision.FP32  # ours: bf16 autocast of the forward pass
     adam_kernel: AdamKernel = AdamKernel.SINGLE_TENSOR  # ours: torch's fused Adam?
-    # Beyond the paper: probability of the left/right mirror augmentation (train.mirror_batch),
-    # and templated instructions added per train world (probes.synthetic_examples).
+    # Beyond the paper: probability of the left/right mirror augmentation (augment.mirror_batch),
+    # and templated instructions added per train world (augment.synthetic_examples).
     mirror: float = 0.0
     synthetic: int = 0
     synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE
     # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
     # weights scored, selected and saved are the running mean of the end-of-epoch weights
-    # (stochastic weight averaging, Izmailov et al. 2018; `train.WeightAverage`).
+    # (stochastic weight averaging, Izmailov et al. 2018; `selection.WeightAverage`).
     average_from: int = 0
     # Scene-grouped k-fold inside train (docs/best.md): with folds = K > 0, the
     # train scenes of fold `fold` (`data.split_folds`) replace dev for scoring and selection,

@@ -1,7 +1,7 @@
 """Score runs (or their ensemble) on a split; write predictions (section "Metrics").
 
-`evaluate_runs` is what `blockmover evaluate` prints; `write_predictions` is `blockmover predict
---split`. Both read only the run folders and the data.
+`evaluate_members` scores what `blockmover evaluate` prints; `prediction_rows` and `write_jsonl`
+make `blockmover predict --split`'s file. Both read only the run folders and the data.
 """
 
 from __future__ import annotations

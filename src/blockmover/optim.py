@@ -160,5 +160,5 @@ class Adam:
                 moments[key] = value.to(dtype=p.dtype, device=p.device)
             state[position[index]] = {"step": step, **moments}
         # The settings (lr, betas, ...) stay the constructor's: a run resumes only with its own
-        # config (`train._resumable`), so a file's copy of them adds nothing to trust.
+        # config (`resume.resumable`), so a file's copy of them adds nothing to trust.
         self.state = state

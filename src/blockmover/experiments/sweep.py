@@ -9,7 +9,7 @@ A space file names a base config and the settings to search:
       model.cnn_filters: randint(50, 150)      # both ends included
       model.attention: [cnn, dual]             # a list is a choice
     trials: 8
-    metric: combined             # combined | source_acc | target_mean | dev_loss (train.SELECTION)
+    metric: combined             # combined | source_acc | target_mean | dev_loss (selection.SELECTION)
     max_epochs: 20               # every trial's train.epochs
     grace_epochs: 5              # optional: epochs before ASHA may stop a trial (max_epochs / 4)
     seed: 0                      # optional: the search's seed (every trial trains with seed 0)
@@ -518,7 +518,7 @@ def sweep(
             param_space={d.key: d.tune_domain() for d in spec.dimensions},
             tune_config=tune.TuneConfig(
                 metric="score",
-                mode="min",  # every selection score is lower-is-better (train.SELECTION)
+                mode="min",  # every selection score is lower-is-better (selection.SELECTION)
                 search_alg=OptunaSearch(seed=spec.seed),
                 scheduler=ASHAScheduler(
                     time_attr="epochs",  # the run's own count: a resumed trial keeps it
@@ -584,7 +584,7 @@ def _markdown(spec: Sweep, ranked: list[TrialRecord], best: TrialRecord | None) 
         f"Space: `{spec.path}`. Search: Optuna TPE (seed {spec.seed}), ASHA early stopping "
         f"(grace {spec.grace_epochs} epochs, halving), at most {spec.max_epochs} epochs a trial. "
         f"Ranked by the best epoch's `{spec.metric.value}` score on dev (lower is better; "
-        "`train.SELECTION`). Distances in block lengths; source acc a fraction.",
+        "`selection.SELECTION`). Distances in block lengths; source acc a fraction.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),

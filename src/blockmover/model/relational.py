@@ -13,7 +13,7 @@ r_ij are the pairwise offsets b_j - b_i in block lengths, their plane distance, 
 "same column", "j directly on i", "j directly under i", "adjacent in the plane". They enter both as
 a per-head bias of the attention logits and as an additive term of the values (Shaw et al. 2018).
 
-(`features.relational_features`, `train.mirror_batch` and `losses.reference_loss` are the
+(`features.relational_features`, `augment.mirror_batch` and `losses.reference_loss` are the
 other levers beyond the paper.)
 """
 

@@ -1,0 +1,85 @@
+"""Training-set augmentation: the paper's noise, and beyond the paper mirroring and templated
+sentences. Each draws from the run's one random stream (or, for the templated sentences, its
+own seeded generator), so a run is reproducible from its seed.
+
+Noise (docs/deviations.md): the local noise, N(0, 0.1 block) in x and z, moves every block
+independently. The global noise, N(0, 1.0 block) in x and z, is one shift per instruction
+added, as the paper says, "only to the continuous target position variable"
+(`train.global_noise_on: target`); `world` instead shifts the blocks and the target together.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from blockmover.config import GlobalNoise, SyntheticGrammar, TrainConfig
+from blockmover.constants import BLOCK_LENGTH
+from blockmover.data import Batch, Example
+from blockmover.grammar import GRAMMARS, build_probes
+
+__all__ = ["add_noise", "mirror_batch", "synthetic_examples"]
+
+
+def add_noise(
+    world: torch.Tensor, target: torch.Tensor, cfg: TrainConfig, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, N, 3), (B, 3) metres -> noised copies. Only x and z (the table plane) move."""
+    plane = world.new_tensor([1.0, 0.0, 1.0])
+    local = torch.randn(world.shape, generator=generator) * cfg.local_noise * BLOCK_LENGTH
+    world = world + local * plane
+    shift = torch.randn(target.shape, generator=generator) * cfg.global_noise * BLOCK_LENGTH * plane
+    if cfg.global_noise_on == GlobalNoise.TARGET:
+        target = target + shift
+    elif cfg.global_noise_on == GlobalNoise.WORLD:
+        world, target = world + shift[:, None, :], target + shift
+    return world, target  # GlobalNoise.NONE: the shift is drawn all the same (one random stream)
+
+
+def mirror_batch(
+    batch: Batch, mirror_ids: torch.Tensor, p: float, generator: torch.Generator
+) -> Batch:
+    """Beyond the paper: each example, with probability p, mirrored in x (x -> -x, world and
+    target) with its left/right and east/west words swapped (`data.mirror_table`). The data's
+    "left" is the image's -x, so this preserves the labels; a z mirror would not ("top", "in
+    front of" name the image's +z and the stack's top alike)."""
+    flip = torch.rand(len(batch), generator=generator) < p  # (B,)
+    sign = torch.where(flip, -1.0, 1.0)  # (B,)
+    scale = 1.0 - (1.0 - sign)[:, None] * torch.tensor([1.0, 0.0, 0.0])  # (B, 3): -1 on x
+    words = torch.where(flip[:, None], mirror_ids[batch.words], batch.words)  # (B, L)
+    return Batch(
+        words,
+        batch.lengths,
+        batch.world * scale[:, None, :],  # (B, N, 3)
+        batch.block_mask,
+        batch.source,
+        batch.target * scale,  # (B, 3)
+    )
+
+
+def synthetic_examples(
+    examples: list[Example],
+    per_world: int,
+    seed: int = 0,
+    grammar: SyntheticGrammar = SyntheticGrammar.BASE,
+) -> list[Example]:
+    """Templated training examples (beyond the paper): `per_world` probes of `grammar` with drawn
+    phrasings in each distinct start state of `examples` (train worlds only), as data.Example."""
+    worlds, seen = [], set()
+    for ex in examples:
+        if (ex.scene, ex.start) not in seen:
+            seen.add((ex.scene, ex.start))
+            worlds.append((ex.scene, ex.start, ex.world))
+    probes = build_probes({"train": worlds}, per_world, seed, False, GRAMMARS[grammar])
+    return [
+        Example(
+            f"synthetic:{p.scene}",
+            p.start,
+            100 + i,
+            p.instruction,
+            np.asarray(p.world),
+            p.source,
+            np.asarray(p.target),
+        )
+        for i, p in enumerate(probes)
+    ]
