@@ -40,7 +40,12 @@ def time_kernels(config: str, steps: int) -> dict:
     kernels: list[AdamKernel | str] = [*AdamKernel, LOOP]
     copies = {k: [p.detach().clone() for p in model.parameters()] for k in kernels}
     optimizers = {
-        k: Adam(copies[k], 1e-3, 1e-6, kernel=AdamKernel.SINGLE_TENSOR if k == LOOP else k)
+        k: Adam(
+            copies[k],  # type: ignore[arg-type]  # plain tensors with .grad set: what Adam reads
+            1e-3,
+            1e-6,
+            kernel=AdamKernel.SINGLE_TENSOR if k == LOOP else AdamKernel(k),
+        )
         for k in kernels
     }
     optimizers[LOOP].group["foreach"] = False

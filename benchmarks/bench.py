@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import statistics
 import subprocess
@@ -35,6 +36,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import torch
 from torch import nn
@@ -136,7 +138,7 @@ def split_flops(model: nn.Module, batch: Batch, step: Callable[[Batch], object],
     total = 0
     for row, count in shape_groups(batch):
         sub = batch.index(torch.tensor([row]))  # (1, its own length)
-        total += count * count_flops(lambda sub=sub: step(sub), model, backward)
+        total += count * count_flops(functools.partial(step, sub), model, backward)
     return total
 
 
@@ -170,12 +172,14 @@ def training_flops(cfg: Config, data_dir: str | None = None) -> int:
     model.train()
     criterion.train()
     train_batch = make_batch(train_examples, vocab)
-    flops = split_flops(model, train_batch, lambda b: loss(b).backward(), backward=True)
+    flops = split_flops(
+        cast(nn.Module, model), train_batch, lambda b: loss(b).backward(), backward=True
+    )
     model.eval()
     criterion.eval()
     dev_batch = make_batch(load_split("dev", data_dir), vocab)
     with torch.no_grad():
-        flops += split_flops(model, dev_batch, loss, backward=False)
+        flops += split_flops(cast(nn.Module, model), dev_batch, loss, backward=False)
     return flops
 
 
@@ -186,7 +190,7 @@ def inference_flops(members: list[TrainedModel], batch: Batch) -> int:
         for m in members:
             m.model.eval()
             step = lambda b, m=m: m.model(b.words, b.lengths, b.world, b.block_mask)  # noqa: E731
-            total += split_flops(m.model, batch, step, backward=False)
+            total += split_flops(cast(nn.Module, m.model), batch, step, backward=False)
     return total
 
 
@@ -206,7 +210,7 @@ def time_training(config: str, epochs: int, overrides: list[str]) -> dict:
         began = time.perf_counter()
         train(cfg, out, progress=False)
         total = time.perf_counter() - began
-        rows = read_metrics(out)
+        rows = read_metrics(Path(out))
     seconds = [r["seconds"] for r in rows]
     return {
         "config": config,

@@ -61,13 +61,13 @@ def profiled_epoch(config: str, overrides: list[str]) -> tuple[float, dict[str, 
         else:
             profiler.stop()
 
-    optim.Adam.step = labelled_step
+    optim.Adam.step = labelled_step  # type: ignore[method-assign]
     try:
         with tempfile.TemporaryDirectory() as out:
             train(cfg, out, progress=False, on_epoch=on_epoch)
             wall = time.perf_counter() - began
     finally:
-        optim.Adam.step = step
+        optim.Adam.step = step  # type: ignore[method-assign]
     events = profiler.key_averages()
     seconds = {
         part: sum(e.self_cpu_time_total for e in events if e.key in names) / 1e6

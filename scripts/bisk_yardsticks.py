@@ -32,7 +32,7 @@ import numpy as np
 
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Example, load_split, tokenize
-from blockmover.floors import padded_worlds
+from blockmover.experiments.floors import padded_worlds
 from blockmover.metrics import example_errors, summarize
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -92,7 +93,7 @@ class FakePredictor:
 
         x, y, z = world[source]
         words = instruction.split()
-        result = {
+        result: dict[str, Any] = {
             "source": source,
             "source_probs": peaked(source, 0.9),
             "reference": reference,

@@ -20,7 +20,7 @@ def _mover(name: str = "full", extra: list[str] | None = None) -> BlockMover:
     cfg = tiny_config(name, extra)
     vocab = Vocab.build(SENTENCES)
     model = build_model(cfg.model, len(vocab)).eval()
-    return BlockMover([TrainedModel(None, cfg, vocab, model, 0)])
+    return BlockMover([TrainedModel(None, cfg, vocab, model, 0)])  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(

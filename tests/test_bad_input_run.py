@@ -320,7 +320,7 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path) -> None:
         text=True,
     )
     try:
-        assert holder.stdout.readline().strip() == "locked"
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
         args = ["train", "--out", str(run), "--quiet", "--data-dir", str(tmp_path / "none")]
         assert_user_error(
             runner.invoke(app, [*args, *TINY_ARGS]),

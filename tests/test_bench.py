@@ -29,7 +29,9 @@ def unrolled_lstm_flops(lstm: nn.LSTM, x: torch.Tensor) -> int:
     h = c = torch.zeros(batch, lstm.hidden_size)
     with FlopCounterMode(display=False) as counter:
         for t in range(steps):
-            gates = x[:, t] @ lstm.weight_ih_l0.T + h @ lstm.weight_hh_l0.T
+            w_ih, w_hh = lstm.weight_ih_l0, lstm.weight_hh_l0
+            assert isinstance(w_ih, torch.Tensor) and isinstance(w_hh, torch.Tensor)
+            gates = x[:, t] @ w_ih.T + h @ w_hh.T
             i, f, g, o = gates.chunk(4, dim=-1)
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)

@@ -230,8 +230,8 @@ def test_extended_grammar_describes_rows_and_the_boards_above_and_below() -> Non
     # Half a block between two blocks' z: which row each is in is unclear, so no row is named.
     unclear = world.copy()
     unclear[1, 2] = top - 0.5 * L
-    probes = probes_of_world("train", "toy", 0, unclear, np.random.default_rng(0), True, grammar)
-    assert not any("row" in p.kind for p in probes)
+    found = probes_of_world("train", "toy", 0, unclear, np.random.default_rng(0), True, grammar)
+    assert not any("row" in p.kind for p in found)
 
 
 def test_the_extended_grammar_keeps_every_base_phrasing_and_the_base_draws() -> None:
@@ -404,7 +404,7 @@ def test_a_model_with_count_features_reads_them_and_trains_through_them() -> Non
     vocab, batch = toy_batch()
     model = build_model(tiny_config("best", ["model.count_features=true"]).model, len(vocab))
     plain = build_model(tiny_config("best").model, len(vocab))
-    linear = model.block_encoder.linear
-    assert linear.in_features == plain.block_encoder.linear.in_features + 16
+    linear = model.block_encoder.linear  # type: ignore[attr-defined]
+    assert linear.in_features == plain.block_encoder.linear.in_features + 16  # type: ignore[attr-defined]
     forward(model, batch).source_logits.logsumexp(-1).sum().backward()
     assert linear.weight.grad is not None and linear.weight.grad[:, -16:].abs().sum() > 0

@@ -47,6 +47,7 @@ def site_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     site = tmp_path_factory.mktemp("site")
     built = build(REPO / "mkdocs.yml", site)
     assert built.returncode == 0, built.stderr
+
     class Quiet(http.server.SimpleHTTPRequestHandler):
         def log_message(self, format: str, *args: object) -> None:
             """No access log in the test output."""

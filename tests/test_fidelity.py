@@ -41,7 +41,9 @@ def _set_gradients(groups: list[list[torch.nn.Parameter]], scales: list[float]) 
 
 
 def _norm(group: list[torch.nn.Parameter]) -> float:
-    return torch.linalg.vector_norm(torch.cat([p.grad.flatten() for p in group])).item()
+    return torch.linalg.vector_norm(
+        torch.cat([p.grad.flatten() for p in group if p.grad is not None])
+    ).item()
 
 
 @pytest.mark.parametrize("scope", list(CLIP_SCOPES))
@@ -68,7 +70,7 @@ def test_each_clip_scope_clips_one_norm_or_one_per_model(scope: ClipScope) -> No
 def test_a_joint_model_has_one_clip_group_and_no_parts() -> None:
     vocab, _ = toy_batch()
     model = build_model(tiny_config("full").model, len(vocab))
-    assert [len(g) for g in model.clip_groups()] == [len(list(model.encoder.lstm.parameters()))]
+    assert [len(g) for g in model.clip_groups()] == [len(list(model.encoder.lstm.parameters()))]  # type: ignore[attr-defined]
     assert model.parts() == {}
     assert PART_SELECTION[PartSelection.SEPARATE](model) == {}
 
@@ -99,8 +101,9 @@ def test_the_paper_last_hidden_model_trains_through_the_shared_contract() -> Non
     model = build_model(cfg.model, len(vocab))
     out = forward(model, batch)
     out.expected_target.sum().backward()
-    assert model.attention.context.weight.shape == (16, 16)  # only the reference's
-    assert model.attention.context.weight.grad is not None
+    context = model.attention.context  # type: ignore[attr-defined]
+    assert context.weight.shape == (16, 16)  # only the reference's
+    assert context.weight.grad is not None
 
 
 def test_every_readout_and_each_losss_own() -> None:

@@ -3,6 +3,9 @@ resume states, clear errors for a state that does not fit, and no torch._dynamo 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import pytest
 import torch
 from torch import nn
@@ -12,7 +15,7 @@ from blockmover.config import AdamKernel
 from blockmover.optim import Adam
 
 
-def _model(seed: int = 0) -> nn.Module:
+def _model(seed: int = 0) -> nn.Sequential:
     torch.manual_seed(seed)
     return nn.Sequential(nn.Linear(5, 7), nn.Tanh(), nn.Linear(7, 3), nn.Linear(3, 2))
 
@@ -41,12 +44,12 @@ def test_updates_are_torch_adams_bit_for_bit(weight_decay: float) -> None:
     reference = torch.optim.Adam(theirs.parameters(), lr=1e-2, weight_decay=weight_decay)
     _steps(theirs, reference, range(12))
     assert _same(ours, theirs)
-    assert not torch.equal(ours[0].weight, _model()[0].weight)  # it did train
+    assert not torch.equal(ours[0].weight, _model()[0].weight)  # type: ignore[arg-type]  # it did train
 
 
 @pytest.mark.parametrize("first, second", [("ours", "torch"), ("torch", "ours")])
 def test_resume_states_cross_load(first: str, second: str) -> None:
-    make = {
+    make: dict[str, Callable[[nn.Module], Any]] = {
         "ours": lambda m: Adam(m.parameters(), lr=1e-2, weight_decay=1e-3),
         "torch": lambda m: torch.optim.Adam(m.parameters(), lr=1e-2, weight_decay=1e-3),
     }

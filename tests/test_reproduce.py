@@ -15,10 +15,10 @@ from typer.testing import CliRunner
 
 from blockmover.cli import app
 from blockmover.config import config_to_dict, load_config
+from blockmover.experiments.runner import plan_runs, reproduce
 from blockmover.metrics import bootstrap_moves
 from blockmover.model import build_model
 from blockmover.predict import TrainedModel, predict
-from blockmover.experiments.runner import plan_runs, reproduce
 
 TINY_TRAIN = [*TINY, "train.epochs=2", "train.batch_size=128"]
 runner = CliRunner()
@@ -209,7 +209,7 @@ def test_median_combine_differs_from_mean_on_three_members():
     for seed in range(3):
         torch.manual_seed(seed)
         model = build_model(cfg.model, len(vocab)).eval()
-        members.append(TrainedModel(None, cfg, vocab, model, 0))  # type: ignore[arg-type]
+        members.append(TrainedModel(None, cfg, vocab, model, 0))
     singles = np.stack([predict([m], batch).target for m in members])  # (3, B, 3)
     mean, median = predict(members, batch), predict(members, batch, combine="median")
     assert np.allclose(mean.target, singles.mean(0), atol=1e-6)

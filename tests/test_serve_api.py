@@ -380,7 +380,7 @@ def test_predictions_run_on_one_thread_at_one_intra_op_thread(fake_predictor) ->
 
     seen: list[tuple[int, int]] = []
 
-    class Recording(fake_predictor):  # type: ignore[misc, valid-type]
+    class Recording(fake_predictor):
         def predict(self, world: list[list[float]], instruction: str) -> dict:
             seen.append((threading.get_ident(), torch.get_num_threads()))
             return super().predict(world, instruction)

@@ -27,7 +27,7 @@ def _tiny_model() -> DictPredictor:
     cfg = tiny_config("dual")
     vocab = Vocab.build(SENTENCES)
     model = build_model(cfg.model, len(vocab)).eval()
-    return DictPredictor(BlockMover([TrainedModel(None, cfg, vocab, model, 0)]))
+    return DictPredictor(BlockMover([TrainedModel(None, cfg, vocab, model, 0)]))  # type: ignore[arg-type]
 
 
 schemathesis = pytest.importorskip("schemathesis")

@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from blockmover.metrics import bootstrap_moves, summarize
 from blockmover.experiments.paper import TABLE1, TABLE2, published
 from blockmover.experiments.tables import Run, Scored, Scorer, build_tables, cell, mean_std
+from blockmover.metrics import bootstrap_moves, summarize
 
 MOVES = {"dev": 4, "test": 8}  # moves of 9 instructions each
 

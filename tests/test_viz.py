@@ -173,8 +173,8 @@ def test_svg_written(tmp_path: Path) -> None:
     )
     height, width = imread(png).shape[:2]
     # The same figure: the SVG's size in points is the PNG's in pixels at its dpi.
-    ratio = float(root.get("width").removesuffix("pt")) / float(
-        root.get("height").removesuffix("pt")
+    ratio = float(root.get("width", "").removesuffix("pt")) / float(
+        root.get("height", "").removesuffix("pt")
     )
     assert ratio == pytest.approx(width / height, rel=1e-3)
     assert len(root.findall(".//{http://www.w3.org/2000/svg}path")) > len(WORLD)  # drawn blocks

@@ -263,7 +263,7 @@ def _mover(name: str) -> BlockMover:
         cfg = tiny_config(name)
         vocab = Vocab.build(SENTENCES)
         model = build_model(cfg.model, len(vocab)).eval()
-        _MOVERS[name] = BlockMover([TrainedModel(None, cfg, vocab, model, 0)])
+        _MOVERS[name] = BlockMover([TrainedModel(None, cfg, vocab, model, 0)])  # type: ignore[arg-type]
     return _MOVERS[name]
 
 

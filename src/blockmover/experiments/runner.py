@@ -21,7 +21,7 @@ import statistics
 import sys
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,7 +121,7 @@ def plan_runs(
 
 
 def plan_fold_runs(
-    arms: dict[str, tuple[str, Sequence[str]]],
+    arms: Mapping[str, tuple[str, Sequence[str]]],
     folds: int,
     seeds: Sequence[int],
     runs_dir: str | Path,
