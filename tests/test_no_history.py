@@ -57,3 +57,8 @@ def test_the_check_sees_each_kind_of_history() -> None:
     lasting = "a chunk's convolution maps stay in cache\nsha256 " + "ab12" * 16 + "\n"
     assert history_in(lasting) == []
     assert history_in("*Measured on 2026-12-17, 2-core Xeon.*") == []
+
+
+def test_the_readme_is_a_front_door() -> None:
+    """At most 300 lines: the full tables and the experiments live on the documentation site."""
+    assert len((REPO / "README.md").read_text(encoding="utf-8").splitlines()) <= 300
