@@ -1,22 +1,13 @@
-"""scripts/bisk_yardsticks.py (issue 13): the language-blind position predictors that put the
+"""`blockmover.experiments.yardsticks`: the language-blind position predictors that put the
 published Bisk et al. rows in context."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-
 import numpy as np
-from conftest import REPO
 
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Example
-
-spec = importlib.util.spec_from_file_location("yardsticks", REPO / "scripts" / "bisk_yardsticks.py")
-assert spec is not None and spec.loader is not None
-yardsticks = importlib.util.module_from_spec(spec)
-sys.modules["yardsticks"] = yardsticks
-spec.loader.exec_module(yardsticks)
+from blockmover.experiments import yardsticks
 
 
 def example(world: list[list[float]], source: int, target: list[float], text: str) -> Example:

@@ -5,6 +5,7 @@ Tables 1 and 2 from their folders, with `paper`'s published rows and `floors`' l
 rows; `sweep` is the hyperparameter search (`blockmover sweep`); `cluster` joins or starts Ray;
 `kfold` trains the scene-grouped k-fold inside train (`blockmover kfold`) and `compare` judges
 two sets of runs seed by seed, with bootstrap intervals over moves and over scenes
-(`blockmover compare`). The core (config, data, model, losses, train, predict, evaluate, api)
+(`blockmover compare`); `yardsticks` scores the language-blind predictors behind the Bisk et
+al. rows (`python -m blockmover.experiments.yardsticks`). The core (config, data, model, losses, train, predict, evaluate, api)
 imports nothing from here.
 """

@@ -1,13 +1,13 @@
-"""Yardsticks for the Bisk et al. (2016) rows of Table 2 (issue 13): position predictors with no
+"""Yardsticks for the Bisk et al. (2016) rows of Table 2: position predictors with no
 grounding at all, scored by the project's metric code, to tell what the published 9-10% source
 accuracy and ~3.5-block source distances can come from.
 
-    python scripts/bisk_yardsticks.py [--splits dev test] [--lambdas 1 10 100 1000]
+    python -m blockmover.experiments.yardsticks [--splits dev test] [--lambdas 1 10 100 1000]
 
 Each predictor guesses a source *position* and a target position; its source block is the
 block nearest the guessed position (how an xyz-predicting baseline gets a block). Two source
 distances are printed: `source_mean`/`source_median`, from the nearest block to the gold block
-(DESIGN's metric, what Table 2 reports for our baselines), and `position_mean`/`position_median`,
+(docs/design.md's metric, what Table 2 reports for our baselines), and `position_mean`/`position_median`,
 from the guessed position itself to the gold block, unsnapped (how the original's
 `Evaluation.java` scores a predicted source position; docs/deviations.md).
 
