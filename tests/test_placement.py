@@ -167,7 +167,7 @@ def test_padding_and_a_non_finite_target() -> None:
 def random_world(rng: np.random.Generator, n: int) -> list[list[float]]:
     """Blocks on a 0.16 m grid of the board, some stacked (towers of up to 3)."""
     cells = rng.choice(121, size=n, replace=False)
-    blocks = []
+    blocks: list[list[float]] = []
     for k, cell in enumerate(cells):
         x, z = (cell % 11 - 5) * 0.16, (cell // 11 - 5) * 0.16
         if k % 3 == 2 and blocks:  # on top of an earlier block, a little off its centre

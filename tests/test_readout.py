@@ -37,7 +37,8 @@ MODEL = build_model(tiny_config("full").model, len(VOCAB)).eval()  # untrained, 
 def _tiny(own: str = "auto", readout: str | None = None) -> BlockMover:
     """The tiny model as a run that reads its target by `own`, asked to read by `readout`."""
     cfg = tiny_config("full", [f"loss.readout={own}"])
-    return BlockMover([TrainedModel(None, cfg, VOCAB, MODEL, 0)], readout=readout)
+    member = TrainedModel(None, cfg, VOCAB, MODEL, 0)  # type: ignore[arg-type]
+    return BlockMover([member], readout=readout)
 
 
 @pytest.mark.parametrize("readout", ["expectation", "most-probable"])

@@ -15,10 +15,10 @@ from typer.testing import CliRunner
 
 from blockmover.cli import app
 from blockmover.config import config_to_dict, load_config
+from blockmover.experiments.runner import plan_runs, reproduce
 from blockmover.metrics import bootstrap_moves
 from blockmover.model import build_model
 from blockmover.predict import TrainedModel, predict
-from blockmover.runner import plan_runs, reproduce
 
 TINY_TRAIN = [*TINY, "train.epochs=2", "train.batch_size=128"]
 runner = CliRunner()
@@ -172,7 +172,7 @@ def test_cli_refuses_to_reuse_a_folder_of_another_config(reproduced, data_dir, t
 
 
 def test_best_is_planned_only_when_named(tmp_path):
-    from blockmover.runner import BEYOND_PAPER, table_configs
+    from blockmover.experiments.runner import BEYOND_PAPER, table_configs
 
     assert "best" in BEYOND_PAPER and "best" not in table_configs()  # the default set: the paper's
     assert [s.name for s in plan_runs(["full", "best"], 2, tmp_path)] == [
@@ -209,7 +209,7 @@ def test_median_combine_differs_from_mean_on_three_members():
     for seed in range(3):
         torch.manual_seed(seed)
         model = build_model(cfg.model, len(vocab)).eval()
-        members.append(TrainedModel(None, cfg, vocab, model, 0))  # type: ignore[arg-type]
+        members.append(TrainedModel(None, cfg, vocab, model, 0))
     singles = np.stack([predict([m], batch).target for m in members])  # (3, B, 3)
     mean, median = predict(members, batch), predict(members, batch, combine="median")
     assert np.allclose(mean.target, singles.mean(0), atol=1e-6)

@@ -144,7 +144,7 @@ def split_folds(
     """(training part, held-out part) of a scene-grouped k-fold: the scenes, sorted by name, go
     to folds in turn (scene i to fold i mod `folds`), and fold `fold` is held out. All moves and
     instructions of a scene stay together, so the held-out scenes are new worlds, as dev's are.
-    Beyond the paper: the steadier second check of README "Beyond the paper"."""
+    Beyond the paper: the steadier second check of docs/best.md."""
     scenes = sorted({ex.scene for ex in examples})
     if not 2 <= folds <= len(scenes) or not 0 <= fold < folds:
         raise DataError(
@@ -309,8 +309,8 @@ class Batch:
 
 
 CHUNK = 64
-"""Rows per forward pass in `predict` and in dev scoring (128 before issue 14). On the 2-core
-Xeon, 64 ran the 720 test instructions of `full` in 0.26-0.29 s against 0.30-0.36 s at 128 and
+"""Rows per forward pass in `predict` and in dev scoring. On a 2-core
+CPU, 64 ran the 720 test instructions of `full` in 0.26-0.29 s against 0.30-0.36 s at 128 and
 0.45 s at 256: a chunk's convolution maps stay in cache. The predictions were bit for bit those
 of 128 on dev for the seed-0 runs of the nine paper configs, the two Bisk baselines and `best`,
 and on test for all of them but dual and `best` (|difference| <= 1.3e-6: products blocked
@@ -395,6 +395,33 @@ def vocabulary_texts(examples: list[Example]) -> list[str]:
     labeled worlds (so a label the sentences never spell still has a word id)."""
     labels = {label for ex in examples if ex.labels for label in ex.labels}
     return [ex.instruction for ex in examples] + sorted(labels)
+
+
+def epoch_rows(
+    data: Batch, labeled_per_epoch: int, generator: torch.Generator
+) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """The rows one training epoch takes and the keys its batches are bucketed by (beyond the
+    paper).
+
+    Blank data: every row, bucketed by instruction length (None: all rows, as the paper's
+    configs train). With labeled worlds: every blank row and `labeled_per_epoch` labeled rows
+    drawn afresh each epoch (0: all of them), so the 2,500 blank sentences are not drowned by
+    the 11,900 labeled ones and an epoch stays short; the keys put the two kinds in separate
+    batches, so a blank batch runs on its 10 blocks, not the labeled worlds' 20.
+    """
+    if data.labels is None:
+        return None, data.lengths
+    labeled = (data.labels[..., 0] != PAD).any(-1)  # (B,)
+    rows = torch.arange(len(data))
+    if 0 < labeled_per_epoch < int(labeled.sum()):
+        drawn = rows[labeled][torch.randperm(int(labeled.sum()), generator=generator)]
+        rows = torch.cat([rows[~labeled], drawn[:labeled_per_epoch]]).sort().values
+    return rows, data.lengths[rows] + labeled[rows] * LABELED_KEY
+
+
+LABELED_KEY = 10_000
+"""Added to a labeled row's length when bucketing: longer than any instruction, so a pool sorts
+the two kinds apart."""
 
 
 def mirror_table(words: list[str]) -> list[int]:

@@ -1,7 +1,7 @@
 """Score runs (or their ensemble) on a split; write predictions (section "Metrics").
 
-`evaluate_members` is what `blockmover evaluate` prints and `prediction_rows` what `blockmover
-predict --split` writes. Both read only the run folders and the data.
+`evaluate_members` scores what `blockmover evaluate` prints; `prediction_rows` and `write_jsonl`
+make `blockmover predict --split`'s file. Both read only the run folders and the data.
 
 The paper's five metrics are on the raw target. Beside them, the placed target
 (`blockmover.placement`): `placed_target_mean` and `placed_target_median`, its distance to the
@@ -140,7 +140,7 @@ def reference_accuracy(batch: Batch, prediction: Prediction) -> dict[str, float 
 
 
 def prediction_rows(result: SplitResult) -> list[dict]:
-    """One JSON-ready dict per instruction (DESIGN.md "Interfaces"), plus its errors."""
+    """One JSON-ready dict per instruction (docs/design.md, "Interfaces"), plus its errors."""
     rows = []
     pred = result.prediction
     for i, ex in enumerate(result.examples):

@@ -130,9 +130,9 @@ class PredictRequest(BaseModel):
 
 
 class PredictResponse(BaseModel):
-    """Answer of ``POST /api/predict``: DESIGN.md's prediction fields, the placed target (the
-    nearest pose a block can occupy; null only from a predictor that does not place), any extra
-    fields the predictor gives, and the time the prediction took."""
+    """Answer of ``POST /api/predict``: docs/design.md's prediction fields, the placed target
+    (the nearest pose a block can occupy; null only from a predictor that does not place), any
+    extra fields the predictor gives, and the time the prediction took."""
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
