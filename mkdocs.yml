@@ -50,6 +50,7 @@ nav:
   - Home: index.md
   - Usage: usage.md
   - Results: results.md
+  - Placement: placement.md
   - Fidelity: fidelity.md
   - The best model: best.md
   - The protocol: protocol.md
