@@ -18,7 +18,7 @@ import blockmover
 PACKAGE = Path(blockmover.__file__).resolve().parent
 
 ORDER = [
-    ["errors", "config", "constants", "download"],
+    ["errors", "files", "config", "constants", "download"],  # files: the one file writer
     ["data", "worlds", "probes"],
     ["features"],
     ["model"],  # the package and every module in it

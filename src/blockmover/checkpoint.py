@@ -5,9 +5,9 @@ epoch), `best.safetensors` and `last.safetensors` (weights only; the config and 
 along as metadata, so a weights file loads without executing code), `state.pt` (optimizer and
 random generator state for resuming; loaded with `weights_only=True`), `provenance.json`, and
 `.lock`, which the one process writing the folder holds (`lock_run_folder`).
-Every file is written to a temporary name and renamed, so a killed run never leaves half a file,
-and a file replaced by a symlink is replaced, never written through. All get one mode (0666
-less the umask: 0644 usually).
+Every file is written by `files.write_file` (a synced temporary file renamed into place), so a
+killed run or a full disk never leaves half a file, and a refused write is a WriteError naming
+the file.
 
 Run folders are shared and downloaded, so reading one trusts nothing in it: a file that is not
 what its name says is a CheckpointError naming it, never a library traceback.
@@ -16,43 +16,28 @@ what its name says is a CheckpointError naming it, never a library traceback.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import pickle
-import secrets
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, safe_open, save_file
+from safetensors.torch import load_file, safe_open, save
 
 from blockmover.errors import CheckpointError, RunError
+from blockmover.files import write_file
 
 BEST, LAST, STATE, METRICS = "best.safetensors", "last.safetensors", "state.pt", "metrics.jsonl"
 LOCK = ".lock"
 
 
-def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
-    """Call `write(tmp_path)` then rename onto `path` (which replaces a symlink there, not the
-    file it points to). The temporary file is created like any other file (mode 0666 less the
-    umask), not 0600 as `tempfile.mkstemp` would make it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
-    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-    mode = os.stat(tmp).st_mode & 0o777  # what the umask makes of 0666
-    try:
-        write(tmp)
-        os.chmod(tmp, mode)  # some writers (safetensors) make their own file, 0600
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def write_text(path: Path, text: str) -> None:
-    atomic_write(path, lambda tmp: tmp.write_text(text))
+    """A run folder's text file, through the one writer (`files.write_file`)."""
+    write_file(path, text)
 
 
 class HasWeights(Protocol):
@@ -65,7 +50,7 @@ def save_weights(path: Path, module: HasWeights, metadata: dict[str, Any]) -> No
     """Weights as safetensors; metadata values are JSON-encoded strings."""
     tensors = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
     meta = {k: json.dumps(v) for k, v in metadata.items()}
-    atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata=meta))
+    write_file(path, save(tensors, metadata=meta))
 
 
 def damaged_weights(path: Path, reason: str) -> CheckpointError:
@@ -116,7 +101,11 @@ def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
-    atomic_write(path, lambda tmp: torch.save(state, tmp))
+    """Serialized in memory, then written as any file: a full disk is a WriteError naming
+    `path`, where torch's own writer would fail with an internal RuntimeError."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    write_file(path, buffer.getvalue())
 
 
 def load_state(path: Path) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from blockmover.constants import BOARD_HALF_EXTENT
 from blockmover.errors import ConfigError
+from blockmover.files import write_file
 
 __all__ = [
     "Attention",
@@ -580,4 +581,4 @@ def config_yaml(cfg: Config) -> str:
 
 def save_config(cfg: Config, path: Path) -> None:
     """`config.yaml` of a run folder: the plain dict, so choices are written as their strings."""
-    path.write_text(config_yaml(cfg))
+    write_file(path, config_yaml(cfg))

@@ -34,3 +34,24 @@ class TrainingError(BlockmoverError, RuntimeError):
 
 class InputError(BlockmoverError, ValueError):
     """A world, instruction, option or argument that cannot be used as given."""
+
+
+class WriteError(BlockmoverError):
+    """A file the disk refused (full, read-only, permission, a folder in the way): `path`,
+    `cause` (in plain words) and `code` (the errno) say which and why, `advice` what to do."""
+
+    def __init__(self, path: object, cause: str, code: int | None = None, advice: str = "") -> None:
+        super().__init__(f"cannot write {path}: {cause}" + (f"; {advice}" if advice else ""))
+        self.path, self.cause, self.code, self.advice = path, cause, code, advice
+
+    def __reduce__(self) -> tuple[type, tuple[object, str, int | None, str]]:
+        return WriteError, (self.path, self.cause, self.code, self.advice)  # whole through Ray
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped a command; everything that stops on Ctrl-C stops on it.
+    `note` says what finished and how to resume (the CLI prints it and exits 128 + signum)."""
+
+    def __init__(self, signum: int, note: str = "") -> None:
+        super().__init__(signum, note)
+        self.signum, self.note = signum, note

@@ -16,6 +16,7 @@ import torch
 
 from blockmover.data import Batch, Example, make_batch, split_examples
 from blockmover.features import gold_references
+from blockmover.files import write_output
 from blockmover.metrics import example_errors, summarize
 from blockmover.predict import (
     Prediction,
@@ -112,6 +113,6 @@ def prediction_rows(result: SplitResult) -> list[dict]:
 
 
 def write_jsonl(path: str | Path, rows: list[dict]) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    """One JSON object a line, written whole or not at all (`files.write_output`; `-` is
+    standard output)."""
+    write_output(path, "".join(json.dumps(r) + "\n" for r in rows))

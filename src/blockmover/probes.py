@@ -22,6 +22,7 @@ import numpy as np
 from blockmover.config import SyntheticGrammar
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import Example
+from blockmover.files import write_file
 
 MARGIN = 0.75  # block lengths between the described block and the next candidate
 
@@ -443,7 +444,7 @@ def build_probe_file(
 
 
 def write_probes(probes: list[Probe], path: Path) -> None:
-    path.write_text("".join(json.dumps(asdict(p)) + "\n" for p in probes))
+    write_file(path, "".join(json.dumps(asdict(p)) + "\n" for p in probes))
 
 
 def read_probes(path: Path) -> list[Probe]:

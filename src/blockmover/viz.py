@@ -31,6 +31,7 @@ touches pyplot or the global rcParams.
 
 from __future__ import annotations
 
+import io
 import math
 import textwrap
 from collections.abc import Sequence
@@ -51,6 +52,7 @@ from matplotlib.patches import Circle, Patch, Rectangle
 
 from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT, TABLE_Y
 from blockmover.errors import InputError
+from blockmover.files import make_folder, write_file
 
 __all__ = [
     "EXAMPLE_DPI",
@@ -179,14 +181,14 @@ def _new_figure(figsize: tuple[float, float], dpi: int) -> Figure:
 def _save(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
     fmt = _format_for(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    image = io.BytesIO()  # drawn in memory, then written whole or not at all
     # Local rc context only: deterministic SVG ids, no date stamps.
     with matplotlib.rc_context({"svg.hashsalt": "blockmover", "svg.fonttype": "path"}):
         if fmt == "png":
-            fig.savefig(path, format="png", dpi=fig.dpi, metadata={"Software": None})
+            fig.savefig(image, format="png", dpi=fig.dpi, metadata={"Software": None})
         else:
-            fig.savefig(path, format="svg", metadata={"Date": None})
-    return path
+            fig.savefig(image, format="svg", metadata={"Date": None})
+    return write_file(path, image.getvalue())
 
 
 def _circle_legend_patch(
@@ -431,7 +433,7 @@ def render_split_examples(
         return [_render_scored(result, index or 0, output)]
     error = result.errors["target_error"]
     order = np.argsort(-error if worst else error, kind="stable")[: worst or best]
-    output.mkdir(parents=True, exist_ok=True)
+    make_folder(output)
     label = "worst" if worst else "best"
     return [
         _render_scored(result, int(i), output / f"{label}-{rank:02d}-{split}-{i}.{image_format}")
