@@ -8,9 +8,14 @@ to stderr; results and JSON go to stdout.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
+import os
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -22,7 +27,8 @@ from rich.table import Table
 import blockmover
 from blockmover.config import choices_help
 from blockmover.constants import METRIC_COLUMNS
-from blockmover.errors import BlockmoverError, DataError, InputError
+from blockmover.errors import BlockmoverError, DataError, InputError, Interrupted
+from blockmover.files import STDOUT, is_stdout
 from blockmover.paper import published
 
 app = typer.Typer(
@@ -58,12 +64,18 @@ RunDirs = Annotated[
 
 
 def _user_errors(command):
-    """Turn the errors a user can fix into one clear line and exit code 2."""
+    """Turn the errors a user can fix into one clear line and exit code 2; SIGINT and SIGTERM
+    into one line saying what finished and exit code 130 or 143; a reader that closed the pipe
+    of standard output into a quiet exit 141 (as a tool killed by SIGPIPE)."""
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
         try:
-            return command(*args, **kwargs)
+            with _signals_interrupt():
+                return command(*args, **kwargs)
+        except BrokenPipeError:
+            _quiet_stdout()
+            raise typer.Exit(128 + signal.SIGPIPE) from None
         except (BlockmoverError, FileNotFoundError) as e:
             message = str(e)
             if isinstance(e, DataError) and "--data-dir" not in message:
@@ -71,11 +83,42 @@ def _user_errors(command):
             # The message holds the user's text (paths, values): never read it as markup.
             err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
-        except KeyboardInterrupt:
-            err.print("interrupted; run the same command again to resume where it stopped")
-            raise typer.Exit(130) from None
+        except KeyboardInterrupt as e:
+            signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
+            note = e.note if isinstance(e, Interrupted) else ""
+            note = note or "run the same command again to resume where it stopped"
+            err.print(f"stopped by {signal.Signals(signum).name}: {escape(note)}", soft_wrap=True)
+            raise typer.Exit(128 + signum) from None
 
     return wrapper
+
+
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """SIGTERM (and SIGINT) raise `Interrupted` in the main thread for the block, so that a
+    stopped command unwinds as on Ctrl-C: temporary files are removed, Ray tasks cancelled,
+    the run folder's lock released, and the command says where it stopped."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise Interrupted(signum)
+
+    previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _quiet_stdout() -> None:
+    """Point standard output at /dev/null, so that the interpreter's last flush of a closed
+    pipe raises nothing more."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def _device(device: str | None) -> str:
@@ -179,7 +222,10 @@ def predict_command(
     run_dirs: RunDirs = None,
     split: Annotated[str | None, typer.Option("--split", help=SPLIT_HELP)] = None,
     output: Annotated[
-        Path | None, typer.Option("--output", help="JSONL file to write (with --split).")
+        Path | None,
+        typer.Option(
+            "--output", help=f"JSONL file to write (with --split); {STDOUT} for standard output."
+        ),
     ] = None,
     world: Annotated[
         Path | None,
@@ -204,11 +250,12 @@ def predict_command(
 
     if split is not None:
         if output is None:
-            raise InputError("--split needs --output FILE.jsonl")
+            raise InputError(f"--split needs --output FILE.jsonl (or {STDOUT}: standard output)")
         members = load_runs(run_dirs or [], _device(device))
         result = evaluate_members(members, split, data_dir)
         write_jsonl(output, prediction_rows(result))
-        err.print(f"wrote {len(result.examples)} predictions to {escape(str(output))}")
+        where = "standard output" if is_stdout(output) else escape(str(output))
+        err.print(f"wrote {len(result.examples)} predictions to {where}")
         return
     if instruction is None:
         raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
@@ -251,7 +298,11 @@ def evaluate(
     split: Split = "dev",
     errors: Annotated[
         Path | None,
-        typer.Option("--errors", help="Also write per-example predictions and errors (JSONL)."),
+        typer.Option(
+            "--errors",
+            help=f"Also write per-example predictions and errors (JSONL); {STDOUT}: to standard "
+            "output, before the JSON line (the table then goes to stderr).",
+        ),
     ] = None,
     bootstrap: Annotated[
         int | None,
@@ -274,6 +325,7 @@ def evaluate(
     result = evaluate_members(members, split, data_dir)
     if errors:
         write_jsonl(errors, prediction_rows(result))
+    screen = err if is_stdout(errors) else out  # standard output stays JSON lines only
     intervals = {}
     if bootstrap:
         from blockmover.metrics import bootstrap_moves
@@ -292,10 +344,10 @@ def evaluate(
     paper = published(name, split)
     if paper:
         table.add_row("paper", *_cells(paper), style="dim")
-    out.print(table)
+    screen.print(table)
     if intervals:
         acc, tgt = intervals["source_acc"], intervals["target_mean"]
-        out.print(
+        screen.print(
             f"95% bootstrap interval over {len(set(moves))} moves ({bootstrap} resamples): "
             f"source acc {100 * acc[0]:.1f}-{100 * acc[1]:.1f}%, "
             f"target mean {tgt[0]:.2f}-{tgt[1]:.2f}",

@@ -17,6 +17,8 @@ import contextlib
 import logging
 import os
 import secrets
+import signal
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -58,6 +60,9 @@ def ray_session(address: str | None = None) -> Iterator[Any]:
         yield ray
         return
     quiet: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
+    # ray.init makes SIGTERM a bare sys.exit; the command's own handler (stop as on Ctrl-C:
+    # cancel the tasks, say what finished) is put back.
+    on_sigterm = signal.getsignal(signal.SIGTERM)
     try:
         if address:
             ray.init(address=address, **quiet)
@@ -76,6 +81,8 @@ def ray_session(address: str | None = None) -> Iterator[Any]:
     except (ConnectionError, RuntimeError, ValueError) as err:
         where = f"--address {address}" if address else "a local Ray"
         raise InputError(f"{where}: cannot start or join Ray ({err})") from None
+    if threading.current_thread() is threading.main_thread() and on_sigterm is not None:
+        signal.signal(signal.SIGTERM, on_sigterm)
     try:
         yield ray
     finally:

@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import statistics
 import sys
 import time
@@ -35,7 +36,7 @@ from rich.text import Text
 from blockmover.checkpoint import BEST, METRICS, STATE, read_metrics
 from blockmover.config import ConfigError, config_from_dict, config_to_dict, load_config
 from blockmover.download import ENV_DATA
-from blockmover.errors import BlockmoverError, InputError
+from blockmover.errors import BlockmoverError, InputError, Interrupted
 from blockmover.tables import Run, Scorer, build_tables
 
 HEADLINE = ("full", "sampling")  # Table 2's models: trained first
@@ -473,17 +474,31 @@ def train_runs(
                     live.update(progress.render(list(running.values()), started, pending, lanes()))
             if not console.is_terminal:
                 console.line()  # Live ends a terminal's last line only
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as stop:
             if not console.is_terminal:
                 console.line()  # Live ends a terminal's last line only
             for ref in running:
                 ray.cancel(ref, force=True)  # every run file is renamed into place: safe
             with contextlib.suppress(Exception):
                 ray.wait(list(running), num_returns=len(running), timeout=30)
-            raise
+            raise _stopped(stop, specs, report, [r.spec.name for r in running.values()]) from None
         finally:
             report.seconds = time.perf_counter() - began
     return report
+
+
+def _stopped(
+    stop: KeyboardInterrupt, specs: Sequence[RunSpec], report: TrainReport, running: list[str]
+) -> Interrupted:
+    """Ctrl-C or SIGTERM, with what finished and how to go on."""
+    signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
+    finished = len(report.trained) + len(report.reused)
+    cut = f"; {', '.join(running)} stopped at their last finished epoch" if running else ""
+    return Interrupted(
+        signum,
+        f"{finished} of {len(specs)} runs finished{cut}: run the same command again to resume "
+        "and train the rest",
+    )
 
 
 class _StartNotice:

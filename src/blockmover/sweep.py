@@ -25,11 +25,15 @@ config, so it is not `best.yaml`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
 import re
+import signal
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -49,7 +53,7 @@ from blockmover.config import (
     valid_keys,
 )
 from blockmover.constants import METRIC_COLUMNS
-from blockmover.errors import BlockmoverError, ConfigError, InputError
+from blockmover.errors import BlockmoverError, ConfigError, InputError, Interrupted
 
 KEYS = ("base", "space", "trials", "metric", "max_epochs", "grace_epochs", "seed")
 ERROR_FILE = "error.txt"  # in a trial's run folder: the run's own error, when it failed
@@ -327,7 +331,7 @@ class TrialRecord:
     trial: str
     folder: Path
     params: dict[str, Any]
-    status: str = "pending"  # finished | stopped early | error | pending
+    status: str = "pending"  # finished | stopped early | error | pending | interrupted
     error: str | None = None
     epochs: int = 0
     best_epoch: int | None = None
@@ -492,6 +496,7 @@ def sweep(
     data = data_dir or os.environ.get(ENV_DATA) or None
     data = str(Path(data).resolve()) if data else None
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # Tune's own tables would go to stdout
+    os.environ.setdefault("TUNE_DISABLE_SIGINT_HANDLER", "1")  # `_tune_stops_on_signals` asks
     logging.getLogger("ray.tune").setLevel(logging.CRITICAL)  # its tracebacks: we say it once
     logging.getLogger("optuna").setLevel(logging.WARNING)
     records: dict[str, TrialRecord] = {}
@@ -538,9 +543,13 @@ def sweep(
                 failure_config=tune.FailureConfig(max_failures=2),  # a lost node: retried
             ),
         )
-        tuner.fit()
+        with _tune_stops_on_signals() as caught:
+            tuner.fit()
     for record in records.values():
+        ended = record.status != "pending"  # Tune called on_trial_complete or on_trial_error
         record.read_folder(spec.max_epochs)
+        if caught and not ended:
+            record.status = "interrupted"
     ranked = sorted(
         records.values(), key=lambda r: (r.score is None, r.score if r.score is not None else 0)
     )
@@ -548,7 +557,46 @@ def sweep(
     paths = write_results(spec, ranked, best, out_dir, cpus_per_run)
     for name, path in paths.items():
         console.print(f"wrote {name}: {escape(str(path))}", highlight=False)
+    if caught:
+        cut = sum(r.status == "interrupted" for r in ranked)
+        raise Interrupted(
+            caught[0],
+            f"{len(ranked) - cut} of {spec.trials} trials ended, {cut} stopped with their run "
+            f"folders whole ({paths['trials.md']} lists them); the same command "
+            "starts a new search, and `blockmover train --config RUN/config.yaml --out RUN` "
+            "finishes a stopped trial",
+        )
     return SweepReport(ranked, best, paths)
+
+
+@contextlib.contextmanager
+def _tune_stops_on_signals() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM during `tuner.fit()` ask Tune to stop as on its own Ctrl-C (through
+    its SIGUSR1 handler): it stops the trials, whose run folders are whole, and returns; the
+    signal is then in the list yielded. A second signal, or one before Tune listens, raises
+    `Interrupted` at once."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        tune_stop = signal.getsignal(signal.SIGUSR1)
+        if caught or not callable(tune_stop):
+            raise Interrupted(signum)
+        caught.append(signum)
+        tune_stop(signal.SIGUSR1, frame)
+
+    signals = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)
+    previous = {s: signal.getsignal(s) for s in signals}
+    signal.signal(signal.SIGUSR1, signal.SIG_DFL)  # Tune's, once it runs: none from a past fit
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        yield caught
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
 
 def write_results(

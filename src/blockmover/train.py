@@ -16,9 +16,11 @@ instruction added, as the paper says, "only to the continuous target position va
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import platform
+import signal
 import subprocess
 import time
 from collections.abc import Callable
@@ -72,7 +74,7 @@ from blockmover.data import (
     selection_splits,
 )
 from blockmover.download import DATA_FILES
-from blockmover.errors import RunError, TrainingError
+from blockmover.errors import BlockmoverError, Interrupted, RunError, TrainingError, WriteError
 from blockmover.features import gold_references
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.metrics import compute_metrics
@@ -374,12 +376,38 @@ def train(
     with lock_run_folder(out_dir):
         try:
             return _train(cfg, out_dir, data_dir, torch.device(device), progress, on_epoch)
-        except BaseException:
+        except BaseException as stop:
             if created and {p.name for p in out_dir.iterdir()} == {LOCK}:
                 # Nothing was written (e.g. the data is missing): leave no empty folder behind.
                 (out_dir / LOCK).unlink()
                 out_dir.rmdir()
+            if isinstance(stop, WriteError):  # the disk refused a file: say how to go on
+                room = stop.code in (errno.ENOSPC, errno.EDQUOT)
+                fix = (
+                    "once there is room (or give --out a copy of the folder on a disk with room)"
+                    if room
+                    else "once the folder can be written"
+                )
+                advice = _where_it_stopped(out_dir, cfg, f"run the same command again {fix} and")
+                raise WriteError(stop.path, stop.cause, stop.code, advice) from None
+            if isinstance(stop, KeyboardInterrupt):  # Ctrl-C, or SIGTERM through the CLI
+                signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
+                note = _where_it_stopped(out_dir, cfg, "run the same command again and")
+                raise Interrupted(signum, note) from None
             raise
+
+
+def _where_it_stopped(out_dir: Path, cfg: Config, again: str) -> str:
+    """What a stopped run has saved and where `again` (how to go on) resumes it. Its files are
+    each whole (renamed into place), so the saved state's epoch count is what a resume skips."""
+    try:
+        done = int(load_state(out_dir / STATE)["epoch"]) if (out_dir / STATE).exists() else 0
+    except (BlockmoverError, KeyError, TypeError, ValueError):
+        done = 0
+    if done >= cfg.train.epochs:
+        return f"{out_dir} holds all {done} epochs, finished"
+    saved = f"{done} of {cfg.train.epochs} epochs finished" if done else "no epoch finished yet"
+    return f"{out_dir} is whole, {saved}: {again} it resumes from epoch {done}"
 
 
 def _train(
