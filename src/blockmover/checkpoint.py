@@ -29,7 +29,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save
 
 from blockmover.errors import CheckpointError, RunError
-from blockmover.files import write_file
+from blockmover.files import plain_cause, write_file
 
 BEST, LAST, STATE, METRICS = "best.safetensors", "last.safetensors", "state.pt", "metrics.jsonl"
 LOCK = ".lock"
@@ -169,7 +169,7 @@ def lock_run_folder(run_dir: Path) -> Iterator[None]:
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError as err:
-        raise RunError(f"cannot create the lock file {path} ({_short(err)})") from None
+        raise RunError(f"cannot create the lock file {path}: {plain_cause(err)}") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

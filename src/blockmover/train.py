@@ -76,6 +76,7 @@ from blockmover.data import (
 from blockmover.download import DATA_FILES
 from blockmover.errors import BlockmoverError, Interrupted, RunError, TrainingError, WriteError
 from blockmover.features import gold_references
+from blockmover.files import plain_cause
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.metrics import compute_metrics
 from blockmover.model import ModelFamily, build_model
@@ -372,13 +373,13 @@ def train(
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise RunError(f"cannot create the run folder {out_dir} ({err.strerror or err})") from None
+        raise RunError(f"cannot create the run folder {out_dir}: {plain_cause(err)}") from None
     with lock_run_folder(out_dir):
         try:
             return _train(cfg, out_dir, data_dir, torch.device(device), progress, on_epoch)
         except BaseException as stop:
-            if created and {p.name for p in out_dir.iterdir()} == {LOCK}:
-                # Nothing was written (e.g. the data is missing): leave no empty folder behind.
+            empty = created and {p.name for p in out_dir.iterdir()} == {LOCK}
+            if empty:  # nothing was written (e.g. the data is missing): leave no empty folder
                 (out_dir / LOCK).unlink()
                 out_dir.rmdir()
             if isinstance(stop, WriteError):  # the disk refused a file: say how to go on
@@ -388,7 +389,11 @@ def train(
                     if room
                     else "once the folder can be written"
                 )
-                advice = _where_it_stopped(out_dir, cfg, f"run the same command again {fix} and")
+                advice = (
+                    f"nothing was kept: run the same command again {fix}"
+                    if empty
+                    else _where_it_stopped(out_dir, cfg, f"run the same command again {fix} and")
+                )
                 raise WriteError(stop.path, stop.cause, stop.code, advice) from None
             if isinstance(stop, KeyboardInterrupt):  # Ctrl-C, or SIGTERM through the CLI
                 signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
