@@ -7,7 +7,8 @@ settings through `--set` qualifies; its thread count may be any, though a run at
 rounds differently and is another run). The
 weights go to src/blockmover/weights/best/best.safetensors; their metadata carries the config,
 vocabulary, chosen epoch, the run's provenance and the dev metrics they score, which a test
-checks on every CI run.
+checks on every CI run. The file is written whole or not at all (`files.write_file`): a full
+or read-only disk is one `error:` line and leaves the shipped file as it was.
 """
 
 from __future__ import annotations
@@ -65,4 +66,6 @@ def main(run_dir: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    from compare_runs import run  # a refused write or a bad run folder: one line, no traceback
+
+    run(lambda: main(*sys.argv[1:]))
