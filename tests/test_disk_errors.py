@@ -589,3 +589,113 @@ def test_tmpfs_outputs_on_a_full_or_read_only_disk(
     result = runner.invoke(app, args)
     assert_write_error(result, path, errno.EROFS if read_only else errno.ENOSPC)
     assert files_in(point) == before
+
+
+# ---------------------------------------------------------------------------------------------
+# reproduce and sweep on Ray: SIGTERM stops them as Ctrl-C does
+
+
+def _alive(pid: int) -> bool:
+    """Some thread of `pid` is running (a zombie waiting for its reaper counts as gone)."""
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:
+        return False
+    for task in tasks:
+        try:
+            if "\nState:\tZ" not in (task / "status").read_text():
+                return True
+        except FileNotFoundError:
+            continue
+    return False
+
+
+def _holder(folder: Path) -> int:
+    """The pid written in a run folder's lock file (0: none yet)."""
+    try:
+        text = (folder / ".lock").read_text().strip()
+    except FileNotFoundError:
+        return 0
+    return int(text) if text.isdigit() else 0
+
+
+def _terminate_once_training(command: list[str], folder: Callable[[], Path | None]) -> tuple[int, str, int]:  # fmt: skip
+    """Start `command`, SIGTERM it once the run folder `folder()` names holds its first epoch;
+    (exit status, stderr, the trainer's pid)."""
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    trainer = 0
+    try:
+
+        def training() -> bool:
+            run = folder()
+            return process.poll() is not None or (
+                run is not None
+                and (run / METRICS).exists()
+                and _holder(run) not in (0, process.pid)  # fmt: skip
+            )
+
+        _wait_for(training)
+        run = folder()
+        trainer = _holder(run) if run is not None else 0
+    finally:
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=180)
+    return process.returncode, stderr, trainer
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to see the trainer")
+def test_sigterm_stops_reproduce_and_cancels_its_runs(tmp_path, data_dir, ray_cluster) -> None:
+    runs = tmp_path / "runs"
+    status, stderr, trainer = _terminate_once_training(
+        _cli("reproduce", "--configs", "full", "--seeds", "2", "--jobs", "1", "--runs", str(runs),
+             "--out", str(tmp_path / "out"), "--data-dir", str(data_dir), "--address",
+             ray_cluster.address, *SETS, "--set", "train.epochs=50"),
+        lambda: runs / "full-0",
+    )  # fmt: skip
+    assert status == 128 + signal.SIGTERM, stderr
+    assert stderr.strip().splitlines()[-1] == (
+        "stopped by SIGTERM: 0 of 2 runs finished; full-0 stopped at their last finished "
+        "epoch: run the same command again to resume and train the rest"
+    ), stderr
+    _wait_for(lambda: not _alive(trainer), timeout=60.0)  # its Ray task was cancelled
+    assert not [p for p in os.listdir(runs / "full-0") if p.endswith(".tmp")]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to see the trainer")
+def test_sigterm_stops_a_sweep_and_writes_what_ended(tmp_path, data_dir, ray_cluster) -> None:
+    (tmp_path / "tiny.yaml").write_text(
+        "model: {embedding_dim: 16, hidden_dim: 16, block_dim: 8, cnn_filters: 4, "
+        "offset_hidden: 8}\ntrain: {batch_size: 128}\n"
+    )
+    space = tmp_path / "space.yaml"
+    space.write_text(
+        "base: tiny.yaml\nspace:\n  train.lr: loguniform(1e-4, 1e-2)\ntrials: 2\n"
+        "max_epochs: 50\ngrace_epochs: 40\n"
+    )
+    runs, out = tmp_path / "runs", tmp_path / "out"
+
+    def first_trial() -> Path | None:
+        folders = sorted(runs.glob("space-*")) if runs.exists() else []
+        return folders[0] if folders else None
+
+    status, stderr, trainer = _terminate_once_training(
+        _cli("sweep", str(space), "--jobs", "1", "--runs", str(runs), "--out", str(out),
+             "--data-dir", str(data_dir), "--address", ray_cluster.address),
+        first_trial,
+    )  # fmt: skip
+    assert status == 128 + signal.SIGTERM, stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("stopped by SIGTERM: 0 of 2 trials ended, 1 stopped with their run "), last  # fmt: skip
+    assert "blockmover train --config RUN/config.yaml --out RUN" in last
+    trials = json.loads((out / "trials.json").read_text())["trials"]
+    assert [t["status"] for t in trials] == ["interrupted"] and trials[0]["epochs"] >= 1
+    _wait_for(lambda: not _alive(trainer), timeout=60.0)
+    run = Path(trials[0]["folder"])
+    result = runner.invoke(  # the stopped trial finishes as its note says
+        app, ["train", "--config", str(run / "config.yaml"), "--out", str(run), "--quiet",
+              "--data-dir", str(data_dir), "--set", "train.epochs=" + str(trials[0]["epochs"] + 1)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert _epochs(run) == list(range(trials[0]["epochs"] + 1))

@@ -70,8 +70,9 @@ def _user_errors(command):
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
+        received: list[int] = []
         try:
-            with _signals_interrupt():
+            with _signals_interrupt(received):
                 return command(*args, **kwargs)
         except BrokenPipeError:
             _quiet_stdout()
@@ -84,7 +85,9 @@ def _user_errors(command):
             err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt as e:
-            signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
+            # Ray re-raises a signal's exception as a bare KeyboardInterrupt: `received` knows.
+            signum = e.signum if isinstance(e, Interrupted) else None
+            signum = signum or (received[-1] if received else signal.SIGINT)
             note = e.note if isinstance(e, Interrupted) else ""
             note = note or "run the same command again to resume where it stopped"
             err.print(f"stopped by {signal.Signals(signum).name}: {escape(note)}", soft_wrap=True)
@@ -94,15 +97,17 @@ def _user_errors(command):
 
 
 @contextlib.contextmanager
-def _signals_interrupt() -> Iterator[None]:
+def _signals_interrupt(received: list[int]) -> Iterator[None]:
     """SIGTERM (and SIGINT) raise `Interrupted` in the main thread for the block, so that a
     stopped command unwinds as on Ctrl-C: temporary files are removed, Ray tasks cancelled,
-    the run folder's lock released, and the command says where it stopped."""
+    the run folder's lock released, and the command says where it stopped. Each signal is
+    appended to `received`."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def interrupt(signum: int, frame: object) -> None:
+        received.append(signum)
         raise Interrupted(signum)
 
     previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}

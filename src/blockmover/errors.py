@@ -50,8 +50,9 @@ class WriteError(BlockmoverError):
 
 class Interrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM stopped a command; everything that stops on Ctrl-C stops on it.
-    `note` says what finished and how to resume (the CLI prints it and exits 128 + signum)."""
+    `note` says what finished and how to resume (the CLI prints it and exits 128 + signum;
+    a signum of None is the signal the command received, as a bare KeyboardInterrupt is)."""
 
-    def __init__(self, signum: int, note: str = "") -> None:
+    def __init__(self, signum: int | None, note: str = "") -> None:
         super().__init__(signum, note)
         self.signum, self.note = signum, note

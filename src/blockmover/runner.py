@@ -17,7 +17,6 @@ import dataclasses
 import json
 import math
 import os
-import signal
 import statistics
 import sys
 import time
@@ -491,7 +490,7 @@ def _stopped(
     stop: KeyboardInterrupt, specs: Sequence[RunSpec], report: TrainReport, running: list[str]
 ) -> Interrupted:
     """Ctrl-C or SIGTERM, with what finished and how to go on."""
-    signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
+    signum = stop.signum if isinstance(stop, Interrupted) else None
     finished = len(report.trained) + len(report.reused)
     cut = f"; {', '.join(running)} stopped at their last finished epoch" if running else ""
     return Interrupted(

@@ -20,7 +20,6 @@ import errno
 import json
 import math
 import platform
-import signal
 import subprocess
 import time
 from collections.abc import Callable
@@ -396,7 +395,7 @@ def train(
                 )
                 raise WriteError(stop.path, stop.cause, stop.code, advice) from None
             if isinstance(stop, KeyboardInterrupt):  # Ctrl-C, or SIGTERM through the CLI
-                signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
+                signum = stop.signum if isinstance(stop, Interrupted) else None
                 note = _where_it_stopped(out_dir, cfg, "run the same command again and")
                 raise Interrupted(signum, note) from None
             raise
