@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-from toys import TINY
+from toys import TINY, alive, lock_holder
 from typer.testing import CliRunner
 
 from blockmover.checkpoint import BEST, LAST, METRICS, STATE, save_weights
@@ -153,6 +153,14 @@ def files_in(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
+@pytest.fixture
+def out(tmp_path) -> Path:
+    """The folder the faults are injected under."""
+    folder = tmp_path / "disk"
+    folder.mkdir()
+    return folder
+
+
 # ---------------------------------------------------------------------------------------------
 # one tiny trained run, the reference for the resumes
 
@@ -239,12 +247,10 @@ FAULT_CASES = [("ENOSPC", False), ("ENOSPC", True), ("EROFS", False), ("EACCES",
 )
 @pytest.mark.parametrize("command", COMMANDS)
 def test_every_command_that_writes_fails_cleanly(
-    tmp_path, data_dir, trained, failing_disk, command, fault, old
+    tmp_path, out, data_dir, trained, failing_disk, command, fault, old
 ) -> None:
     """One error line naming the file and the cause; the old file untouched, or none at all;
     no temporary file left."""
-    out = tmp_path / "disk"
-    out.mkdir()
     args, path = _commands(trained, data_dir, out)[command]
     if old:
         path.write_bytes(OLD)
@@ -258,29 +264,39 @@ def test_every_command_that_writes_fails_cleanly(
 
 @pytest.mark.parametrize("fault", list(FAULTS))
 def test_render_worst_into_a_folder_fails_cleanly(
-    tmp_path, data_dir, trained, failing_disk, fault
+    tmp_path, out, data_dir, trained, failing_disk, fault
 ) -> None:
-    out = tmp_path / "disk"
-    out.mkdir()
     failing_disk(out, FAULTS[fault], room=4096)
     result = runner.invoke(
-        app, ["render", str(trained), "--split", "dev", "--data-dir", str(data_dir),
-              "--worst", "2", "-o", str(out / "worst")],
-    )  # fmt: skip
+        app,
+        [
+            "render",
+            str(trained),
+            "--split",
+            "dev",
+            "--data-dir",
+            str(data_dir),
+            "--worst",
+            "2",
+            "-o",
+            str(out / "worst"),
+        ],
+    )
     lines = result.output.strip().splitlines()
     assert result.exit_code == 2 and len(lines) == 1, result.output
-    assert lines[0].startswith(f"error: cannot write {out / 'worst'}") and CAUSES[FAULTS[fault]] in lines[0]  # fmt: skip
+    assert (
+        lines[0].startswith(f"error: cannot write {out / 'worst'}")
+        and CAUSES[FAULTS[fault]] in lines[0]
+    )
     assert not [p for p in files_in(out) if not p.startswith(".")] and not files_in(out)
 
 
 @pytest.mark.parametrize("fault", list(FAULTS))
 def test_train_names_the_file_and_keeps_nothing_empty(
-    tmp_path, data_dir, failing_disk, fault
+    tmp_path, out, data_dir, failing_disk, fault
 ) -> None:
     """A new run folder whose first file cannot be written: the error names it, and the folder,
     holding nothing, is not left behind."""
-    out = tmp_path / "disk"
-    out.mkdir()
     run = out / "run"
     failing_disk(out, FAULTS[fault])
     result = runner.invoke(app, _train_args(run, data_dir))
@@ -295,7 +311,7 @@ def test_train_names_the_file_and_keeps_nothing_empty(
     assert files_in(out) == {} and not run.exists()
 
 
-def test_the_library_writers_fail_cleanly(tmp_path, trained, failing_disk) -> None:
+def test_the_library_writers_fail_cleanly(tmp_path, out, trained, failing_disk) -> None:
     """The writers behind the commands and scripts not run above (`sweep`'s results, the probe
     files, `scripts/ship_weights.py`'s save_weights, a config file): a WriteError naming the
     file, and the old file untouched."""
@@ -303,10 +319,10 @@ def test_the_library_writers_fail_cleanly(tmp_path, trained, failing_disk) -> No
 
     from_run = (trained / BEST).read_bytes()
     space = tmp_path / "space.yaml"
-    space.write_text("base: full\nspace:\n  train.lr: loguniform(1e-4, 3e-3)\ntrials: 2\n"
-                     "metric: combined\nmax_epochs: 2\n")  # fmt: skip
-    out = tmp_path / "disk"
-    out.mkdir()
+    space.write_text(
+        "base: full\nspace:\n  train.lr: loguniform(1e-4, 3e-3)\ntrials: 2\n"
+        "metric: combined\nmax_epochs: 2\n"
+    )
     cases: dict[str, Callable[[], object]] = {
         "trials.json": lambda: write_results(load_sweep(space), [], None, out, 1),
         "probes.jsonl": lambda: write_probes(read_probes(SHIPPED)[:5], out / "probes.jsonl"),
@@ -341,20 +357,22 @@ class _Weights:
 
 
 def test_row_train_with_room_for_the_weights_but_not_the_state(
-    tmp_path, data_dir, trained, failing_disk
+    tmp_path, out, data_dir, trained, failing_disk
 ) -> None:
     """The error names state.pt and where the run resumes; nothing half-written under a final
     name; the folder copied to a disk with room resumes to the end, every epoch once, with the
     numbers of the run that had room."""
-    out = tmp_path / "disk"
-    out.mkdir()
     run = out / "run"
     failing_disk(out, errno.ENOSPC, room=(trained / STATE).stat().st_size // 2, only=STATE)
     result = runner.invoke(app, _train_args(run, data_dir))
     assert_write_error(
-        result, run / STATE, errno.ENOSPC, "no epoch finished yet", "resumes from epoch 0",
+        result,
+        run / STATE,
+        errno.ENOSPC,
+        "no epoch finished yet",
+        "resumes from epoch 0",
         "once there is room",
-    )  # fmt: skip
+    )
     assert not (run / STATE).exists() and not [p for p in os.listdir(run) if p.endswith(".tmp")]
     assert (run / LAST).read_bytes() != b""  # the weights had room and are whole
     copy = tmp_path / "roomy" / "run"
@@ -365,40 +383,29 @@ def test_row_train_with_room_for_the_weights_but_not_the_state(
     assert _comparable(copy) == _comparable(trained)
 
 
-def test_row_predict_on_a_full_disk_leaves_no_truncated_file(
-    tmp_path, data_dir, trained, failing_disk
-) -> None:
-    out = tmp_path / "disk"
-    out.mkdir()
-    failing_disk(out, errno.ENOSPC, room=4096)
-    path = out / "F"
-    result = runner.invoke(
-        app, ["predict", str(trained), "--split", "test", "--data-dir", str(data_dir),
-              "--output", str(path)],
-    )  # fmt: skip
-    assert_write_error(result, path, errno.ENOSPC)
-    assert files_in(out) == {}
+# The issue's two full-disk rows: a 4,096-byte truncated predictions file, an empty picture.
+FULL_DISK_ROWS = {
+    "predict --split test --output F": (["predict", "--split", "test", "--output"], "F", 4096),
+    "render -o F.png": (["render", "--split", "dev", "-o"], "F.png", 0),
+}
 
 
-def test_row_render_on_a_full_disk_leaves_no_empty_picture(
-    tmp_path, data_dir, trained, failing_disk
+@pytest.mark.parametrize("row", list(FULL_DISK_ROWS))
+def test_row_a_full_disk_leaves_no_part_of_a_file(
+    tmp_path, out, data_dir, trained, failing_disk, row
 ) -> None:
-    out = tmp_path / "disk"
-    out.mkdir()
-    failing_disk(out, errno.ENOSPC, room=0)
-    path = out / "F.png"
-    result = runner.invoke(
-        app, ["render", str(trained), "--split", "dev", "--data-dir", str(data_dir),
-              "-o", str(path)],
-    )  # fmt: skip
+    args, name, room = FULL_DISK_ROWS[row]
+    failing_disk(out, errno.ENOSPC, room=room)
+    path = out / name
+    result = runner.invoke(app, [*args, str(path), str(trained), "--data-dir", str(data_dir)])
     assert_write_error(result, path, errno.ENOSPC)
     assert files_in(out) == {}
 
 
 @pytest.mark.parametrize("command", ["predict --output", "render -o png", "evaluate --errors"])
-def test_row_a_read_only_file_system(tmp_path, data_dir, trained, failing_disk, command) -> None:
-    out = tmp_path / "disk"
-    out.mkdir()
+def test_row_a_read_only_file_system(
+    tmp_path, out, data_dir, trained, failing_disk, command
+) -> None:
     args, path = _commands(trained, data_dir, out)[command]
     failing_disk(out, errno.EROFS)
     assert_write_error(runner.invoke(app, args), path, errno.EROFS)
@@ -428,13 +435,13 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "blockmover.cli", *args]
 
 
-def test_a_closed_pipe_on_standard_output_ends_quietly(tmp_path, data_dir, trained) -> None:
+def test_a_closed_pipe_on_standard_output_ends_quietly(data_dir, trained) -> None:
     """The reader is gone before the predictions come: exit 141 (as a tool killed by
     SIGPIPE), nothing on stderr but the command's own progress, no traceback."""
     process = subprocess.Popen(
         _cli(
             "predict", str(trained), "--split", "dev", "--data-dir", str(data_dir), "--output", "-"
-        ),  # fmt: skip
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
@@ -489,7 +496,9 @@ def test_row_sigterm_stops_train_saying_where_it_resumes(tmp_path, data_dir) -> 
     assert _epochs(run) == [0, 1, 2, 3]
 
 
-def test_sigint_stops_train_after_the_epoch_it_saved(tmp_path, data_dir, trained, monkeypatch) -> None:  # fmt: skip
+def test_sigint_stops_train_after_the_epoch_it_saved(
+    tmp_path, data_dir, trained, monkeypatch
+) -> None:
     """Ctrl-C (SIGINT to this process) right after the first epoch's state is saved: exit 130,
     the line says 1 epoch finished, and the resume ends with the numbers of the run never
     stopped."""
@@ -528,8 +537,11 @@ def tmpfs(tmp_path) -> Iterator[Callable[..., Path]]:
     def mount(size: int) -> Path:
         point = tmp_path / f"tmpfs{len(points)}"
         point.mkdir()
-        done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(point)],
-                              capture_output=True, text=True)  # fmt: skip
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(point)],
+            capture_output=True,
+            text=True,
+        )
         if done.returncode != 0:
             pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
         points.append(point)
@@ -548,7 +560,9 @@ def _pages(size: int) -> int:
     return -(-size // 4096)
 
 
-def test_tmpfs_train_on_a_disk_too_small_for_the_next_state(tmp_path, data_dir, trained, tmpfs) -> None:  # fmt: skip
+def test_tmpfs_train_on_a_disk_too_small_for_the_next_state(
+    tmp_path, data_dir, trained, tmpfs
+) -> None:
     """On a tmpfs with room for one epoch's files and the next epoch's new weights but not the
     next state.pt (written beside the old one until the rename): the error names state.pt and
     says the run resumes from epoch 1; the folder copied to a disk with room resumes to the end
@@ -595,34 +609,14 @@ def test_tmpfs_outputs_on_a_full_or_read_only_disk(
 # reproduce and sweep on Ray: SIGTERM stops them as Ctrl-C does
 
 
-def _alive(pid: int) -> bool:
-    """Some thread of `pid` is running (a zombie waiting for its reaper counts as gone)."""
-    try:
-        tasks = list(Path(f"/proc/{pid}/task").iterdir())
-    except FileNotFoundError:
-        return False
-    for task in tasks:
-        try:
-            if "\nState:\tZ" not in (task / "status").read_text():
-                return True
-        except FileNotFoundError:
-            continue
-    return False
-
-
-def _holder(folder: Path) -> int:
-    """The pid written in a run folder's lock file (0: none yet)."""
-    try:
-        text = (folder / ".lock").read_text().strip()
-    except FileNotFoundError:
-        return 0
-    return int(text) if text.isdigit() else 0
-
-
-def _terminate_once_training(command: list[str], folder: Callable[[], Path | None]) -> tuple[int, str, int]:  # fmt: skip
+def _terminate_once_training(
+    command: list[str], folder: Callable[[], Path | None]
+) -> tuple[int, str, int]:
     """Start `command`, SIGTERM it once the run folder `folder()` names holds its first epoch;
     (exit status, stderr, the trainer's pid)."""
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     trainer = 0
     try:
 
@@ -631,12 +625,12 @@ def _terminate_once_training(command: list[str], folder: Callable[[], Path | Non
             return process.poll() is not None or (
                 run is not None
                 and (run / METRICS).exists()
-                and _holder(run) not in (0, process.pid)  # fmt: skip
+                and (lock_holder(run) or 0) not in (0, process.pid)
             )
 
         _wait_for(training)
         run = folder()
-        trainer = _holder(run) if run is not None else 0
+        trainer = (lock_holder(run) or 0) if run is not None else 0
     finally:
         process.send_signal(signal.SIGTERM)
         _, stderr = process.communicate(timeout=180)
@@ -648,17 +642,34 @@ def _terminate_once_training(command: list[str], folder: Callable[[], Path | Non
 def test_sigterm_stops_reproduce_and_cancels_its_runs(tmp_path, data_dir, ray_cluster) -> None:
     runs = tmp_path / "runs"
     status, stderr, trainer = _terminate_once_training(
-        _cli("reproduce", "--configs", "full", "--seeds", "2", "--jobs", "1", "--runs", str(runs),
-             "--out", str(tmp_path / "out"), "--data-dir", str(data_dir), "--address",
-             ray_cluster.address, *SETS, "--set", "train.epochs=50"),
+        _cli(
+            "reproduce",
+            "--configs",
+            "full",
+            "--seeds",
+            "2",
+            "--jobs",
+            "1",
+            "--runs",
+            str(runs),
+            "--out",
+            str(tmp_path / "out"),
+            "--data-dir",
+            str(data_dir),
+            "--address",
+            ray_cluster.address,
+            *SETS,
+            "--set",
+            "train.epochs=50",
+        ),
         lambda: runs / "full-0",
-    )  # fmt: skip
+    )
     assert status == 128 + signal.SIGTERM, stderr
     assert stderr.strip().splitlines()[-1] == (
         "stopped by SIGTERM: 0 of 2 runs finished; full-0 stopped at their last finished "
         "epoch: run the same command again to resume and train the rest"
     ), stderr
-    _wait_for(lambda: not _alive(trainer), timeout=60.0)  # its Ray task was cancelled
+    _wait_for(lambda: not alive(trainer), timeout=60.0)  # its Ray task was cancelled
     assert not [p for p in os.listdir(runs / "full-0") if p.endswith(".tmp")]
 
 
@@ -681,21 +692,46 @@ def test_sigterm_stops_a_sweep_and_writes_what_ended(tmp_path, data_dir, ray_clu
         return folders[0] if folders else None
 
     status, stderr, trainer = _terminate_once_training(
-        _cli("sweep", str(space), "--jobs", "1", "--runs", str(runs), "--out", str(out),
-             "--data-dir", str(data_dir), "--address", ray_cluster.address),
+        _cli(
+            "sweep",
+            str(space),
+            "--jobs",
+            "1",
+            "--runs",
+            str(runs),
+            "--out",
+            str(out),
+            "--data-dir",
+            str(data_dir),
+            "--address",
+            ray_cluster.address,
+        ),
         first_trial,
-    )  # fmt: skip
+    )
     assert status == 128 + signal.SIGTERM, stderr
     last = stderr.strip().splitlines()[-1]
-    assert last.startswith("stopped by SIGTERM: 0 of 2 trials ended, 1 stopped with their run "), last  # fmt: skip
+    assert last.startswith("stopped by SIGTERM: 0 of 2 trials ended, 1 stopped with their run "), (
+        last
+    )
     assert "blockmover train --config RUN/config.yaml --out RUN" in last
     trials = json.loads((out / "trials.json").read_text())["trials"]
     assert [t["status"] for t in trials] == ["interrupted"] and trials[0]["epochs"] >= 1
-    _wait_for(lambda: not _alive(trainer), timeout=60.0)
+    _wait_for(lambda: not alive(trainer), timeout=60.0)
     run = Path(trials[0]["folder"])
     result = runner.invoke(  # the stopped trial finishes as its note says
-        app, ["train", "--config", str(run / "config.yaml"), "--out", str(run), "--quiet",
-              "--data-dir", str(data_dir), "--set", "train.epochs=" + str(trials[0]["epochs"] + 1)],
-    )  # fmt: skip
+        app,
+        [
+            "train",
+            "--config",
+            str(run / "config.yaml"),
+            "--out",
+            str(run),
+            "--quiet",
+            "--data-dir",
+            str(data_dir),
+            "--set",
+            "train.epochs=" + str(trials[0]["epochs"] + 1),
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert _epochs(run) == list(range(trials[0]["epochs"] + 1))

@@ -18,10 +18,10 @@ import pytest
 import torch
 from rich.console import Console
 from safetensors.torch import load_file
-from toys import TINY
+from toys import TINY, alive, lock_holder
 from typer.testing import CliRunner
 
-from blockmover.checkpoint import BEST, LAST, LOCK, METRICS, STATE, lock_run_folder
+from blockmover.checkpoint import BEST, LAST, METRICS, STATE, lock_run_folder
 from blockmover.cli import app
 from blockmover.runner import reproduce
 
@@ -109,31 +109,6 @@ def test_kill_right_after_a_metrics_line_then_resume(tmp_path, data_dir, straigh
     _resume_and_compare(run, straight, data_dir)
 
 
-def _alive(pid: int) -> bool:
-    """Running: some thread of it is not a zombie (a zombie waiting for a reaper counts as gone).
-    The threads count: a killed process's leader can be a zombie while its other threads (OpenMP's)
-    are still exiting, and its files, the run folder's lock among them, close only after them."""
-    try:
-        tasks = list(Path(f"/proc/{pid}/task").iterdir())
-    except FileNotFoundError:
-        return False
-    for task in tasks:
-        try:
-            if "\nState:\tZ" not in (task / "status").read_text():
-                return True
-        except FileNotFoundError:
-            continue
-    return False
-
-
-def _holder(folder: Path) -> int | None:
-    try:
-        text = (folder / LOCK).read_text().strip()
-    except FileNotFoundError:
-        return None
-    return int(text) if text.isdigit() else None
-
-
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to see the trainer")
 def test_kill_reproduce_leaves_no_trainer_and_the_rerun_reuses(
     tmp_path, data_dir, ray_cluster
@@ -164,13 +139,13 @@ def test_kill_reproduce_leaves_no_trainer_and_the_rerun_reuses(
     second = runs / "full-1"
     try:
         # full-0 done, and full-1's trainer running (it holds the lock and wrote its pid)
-        _wait_for(lambda: (_holder(second) or 0) not in (0, parent.pid), poll=0.05)
-        trainer = _holder(second)
-        assert trainer is not None and _alive(trainer)
+        _wait_for(lambda: (lock_holder(second) or 0) not in (0, parent.pid), poll=0.05)
+        trainer = lock_holder(second)
+        assert trainer is not None and alive(trainer)
     finally:
         parent.send_signal(signal.SIGKILL)
         parent.wait()
-    _wait_for(lambda: not _alive(trainer), timeout=60.0, poll=0.05)  # no orphan trainer
+    _wait_for(lambda: not alive(trainer), timeout=60.0, poll=0.05)  # no orphan trainer
     with lock_run_folder(second):  # and its lock went with it, at once
         pass
     report = reproduce(**call, console=Console(file=io.StringIO()))

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
+from blockmover.checkpoint import LOCK
 from blockmover.config import Config, load_config
 from blockmover.data import Vocab, collate
 
@@ -61,3 +63,29 @@ def imports_torch_dynamo(code: str) -> bool:
     code += "\nimport sys\nprint('torch._dynamo' in sys.modules)\n"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return done.stdout.strip().splitlines()[-1] == "True"
+
+
+def alive(pid: int) -> bool:
+    """Running: some thread of it is not a zombie (a zombie waiting for a reaper counts as gone).
+    The threads count: a killed process's leader can be a zombie while its other threads (OpenMP's)
+    are still exiting, and its files, the run folder's lock among them, close only after them."""
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:
+        return False
+    for task in tasks:
+        try:
+            if "\nState:\tZ" not in (task / "status").read_text():
+                return True
+        except FileNotFoundError:
+            continue
+    return False
+
+
+def lock_holder(folder: Path) -> int | None:
+    """The pid in a run folder's lock file, or None before one is written."""
+    try:
+        text = (folder / LOCK).read_text().strip()
+    except FileNotFoundError:
+        return None
+    return int(text) if text.isdigit() else None
