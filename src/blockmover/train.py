@@ -396,7 +396,11 @@ def train(
                 raise WriteError(stop.path, stop.cause, stop.code, advice) from None
             if isinstance(stop, KeyboardInterrupt):  # Ctrl-C, or SIGTERM through the CLI
                 signum = stop.signum if isinstance(stop, Interrupted) else None
-                note = _where_it_stopped(out_dir, cfg, "run the same command again and")
+                note = (
+                    "nothing was kept: run the same command again to start"
+                    if empty
+                    else _where_it_stopped(out_dir, cfg, "run the same command again and")
+                )
                 raise Interrupted(signum, note) from None
             raise
 
