@@ -470,52 +470,29 @@ def _stopped_line(line: str, run: Path, name: str, epochs: int) -> int:
     return int(found[1])
 
 
-def test_row_sigterm_stops_train_saying_where_it_resumes(tmp_path, data_dir) -> None:
-    """A real process, stopped once its first epoch is saved: exit 143, one line saying how
-    many epochs finished and where the run resumes; the resume trains every epoch once."""
-    run = tmp_path / "run"
-    epochs = ["--set", "train.epochs=4"]
-    process = subprocess.Popen(
-        _cli(*_train_args(run, data_dir, *epochs)),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        _wait_for(lambda: (run / STATE).exists() or process.poll() is not None)
-    finally:
-        process.send_signal(signal.SIGTERM)
-        _, stderr = process.communicate(timeout=120)
-    assert process.returncode == 128 + signal.SIGTERM, stderr
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    assert _stopped_line(lines[0], run, "SIGTERM", 4) >= 1
-    assert not [p for p in os.listdir(run) if p.endswith(".tmp")]
-    result = runner.invoke(app, _train_args(run, data_dir, *epochs))
-    assert result.exit_code == 0, result.output
-    assert _epochs(run) == [0, 1, 2, 3]
-
-
-def test_sigint_stops_train_after_the_epoch_it_saved(
-    tmp_path, data_dir, trained, monkeypatch
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_row_a_signal_stops_train_saying_where_it_resumes(
+    tmp_path, data_dir, trained, monkeypatch, signum
 ) -> None:
-    """Ctrl-C (SIGINT to this process) right after the first epoch's state is saved: exit 130,
-    the line says 1 epoch finished, and the resume ends with the numbers of the run never
-    stopped."""
+    """The signal comes right after the first epoch's state is saved: exit 128 + signum (143,
+    130), one line saying 1 epoch finished and where the run resumes, and the resume ends with
+    the numbers of the run never stopped. (The subprocess tests of `reproduce` and `sweep`
+    below show the same handler in a real process.)"""
     import blockmover.train
 
     save_state = blockmover.train.save_state
 
     def save_then_interrupt(path: Path, state: dict) -> None:
         save_state(path, state)
-        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signum)
 
     monkeypatch.setattr(blockmover.train, "save_state", save_then_interrupt)
     run = tmp_path / "run"
     result = runner.invoke(app, _train_args(run, data_dir))
-    assert result.exit_code == 130, result.output
+    assert result.exit_code == 128 + signum, result.output
     lines = result.output.strip().splitlines()
-    assert len(lines) == 1 and _stopped_line(lines[0], run, "SIGINT", EPOCHS) == 1
+    name = signal.Signals(signum).name
+    assert len(lines) == 1 and _stopped_line(lines[0], run, name, EPOCHS) == 1
     monkeypatch.setattr(blockmover.train, "save_state", save_state)
     result = runner.invoke(app, _train_args(run, data_dir))
     assert result.exit_code == 0, result.output

@@ -70,7 +70,7 @@ def _user_errors(command):
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
-        received: list[int] = []
+        received = []  # the signals this command received
         try:
             with _signals_interrupt(received):
                 return command(*args, **kwargs)
