@@ -345,6 +345,23 @@ def test_the_library_writers_fail_cleanly(tmp_path, out, trained, failing_disk) 
     assert files_in(out) == before
 
 
+def test_the_causes_of_a_real_file_system_in_plain_words(tmp_path) -> None:
+    """Refusals any user can meet without a full disk: a folder at the file's name, a name
+    too long, a file where a folder should be; each a WriteError naming the path."""
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("x")
+    cases = {
+        tmp_path / "folder": "a folder is there where a file was expected",
+        tmp_path / ("n" * 300 + ".jsonl"): "the name is too long for the file system",
+        tmp_path / "file" / "x.jsonl": "a file is there where a folder was expected",
+    }
+    for path, cause in cases.items():
+        with pytest.raises(WriteError) as caught:
+            write_file(path, "{}\n")
+        assert str(caught.value) == f"cannot write {path}: {cause}"
+    assert sorted(os.listdir(tmp_path)) == ["file", "folder"] and os.listdir(tmp_path / "folder") == []  # fmt: skip
+
+
 class _Weights:
     def state_dict(self) -> dict:
         import torch
