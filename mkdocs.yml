@@ -57,6 +57,7 @@ nav:
   - Speed: speed.md
   - Reproduce, sweep, cluster: reproduce.md
   - Errors and safety: safety.md
+  - Disk errors and interrupted runs: disk-errors.md
   - Deviations: deviations.md
   - Design: design.md
   - API reference: api.md

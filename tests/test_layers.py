@@ -18,7 +18,7 @@ import blockmover
 PACKAGE = Path(blockmover.__file__).resolve().parent
 
 ORDER = [
-    ["errors", "config", "constants", "download"],
+    ["errors", "files", "config", "constants", "download"],  # files: the one file writer
     ["data", "worlds", "grammar", "placement"],  # placement: world geometry, numpy only
     ["probes", "augment"],  # the probe files; training-set noise, mirroring, templated sentences
     ["features"],

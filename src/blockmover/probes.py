@@ -21,6 +21,7 @@ import numpy as np
 from blockmover.augment import synthetic_examples
 from blockmover.config import SyntheticGrammar
 from blockmover.constants import BLOCK_LENGTH
+from blockmover.files import write_file
 from blockmover.grammar import (
     DESCRIPTORS,
     EXTENDED,
@@ -93,7 +94,7 @@ def build_probe_file(
 
 
 def write_probes(probes: list[Probe], path: Path) -> None:
-    path.write_text("".join(json.dumps(asdict(p)) + "\n" for p in probes))
+    write_file(path, "".join(json.dumps(asdict(p)) + "\n" for p in probes))
 
 
 def read_probes(path: Path) -> list[Probe]:

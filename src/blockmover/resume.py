@@ -31,13 +31,21 @@ from blockmover.checkpoint import (
 from blockmover.config import Config, TrainData, config_from_dict, config_to_dict, config_yaml
 from blockmover.data import DATASETS, TRAIN_DATASETS, Vocab
 from blockmover.download import DATA_FILES
-from blockmover.errors import RunError, TrainingError
+from blockmover.errors import BlockmoverError, RunError, TrainingError
 from blockmover.losses import Criterion
 from blockmover.model import ModelFamily
 from blockmover.optim import Adam
 from blockmover.selection import PartChoice, WeightAverage
 
-__all__ = ["Resume", "provenance", "restore", "resumable", "resume_point", "write_run_files"]
+__all__ = [
+    "Resume",
+    "provenance",
+    "restore",
+    "resumable",
+    "resume_point",
+    "where_it_stopped",
+    "write_run_files",
+]
 
 
 def provenance(cfg: Config, device: torch.device) -> dict[str, Any]:
@@ -166,3 +174,16 @@ def resumable(values: dict[str, Any]) -> dict[str, Any]:
     setting must match."""
     free = ("epochs", "threads")
     return {**values, "train": {k: v for k, v in values["train"].items() if k not in free}}
+
+
+def where_it_stopped(out_dir: Path, cfg: Config, again: str) -> str:
+    """What a stopped run has saved and where `again` (how to go on) resumes it. Its files are
+    each whole (renamed into place), so the saved state's epoch count is what a resume skips."""
+    try:
+        done = int(load_state(out_dir / STATE)["epoch"]) if (out_dir / STATE).exists() else 0
+    except (BlockmoverError, KeyError, TypeError, ValueError):
+        done = 0
+    if done >= cfg.train.epochs:
+        return f"{out_dir} holds all {done} epochs, finished"
+    saved = f"{done} of {cfg.train.epochs} epochs finished" if done else "no epoch finished yet"
+    return f"{out_dir} is whole, {saved}: {again} it resumes from epoch {done}"

@@ -11,6 +11,7 @@ at any point resumes from its last finished epoch with the same numbers (`resume
 
 from __future__ import annotations
 
+import errno
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
@@ -53,11 +54,18 @@ from blockmover.data import (
     selection_splits,
     vocabulary_texts,
 )
-from blockmover.errors import RunError, TrainingError
+from blockmover.errors import Interrupted, RunError, TrainingError, WriteError
+from blockmover.files import plain_cause
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.model import ModelFamily, build_model
 from blockmover.optim import Adam
-from blockmover.resume import provenance, restore, resume_point, write_run_files
+from blockmover.resume import (
+    provenance,
+    restore,
+    resume_point,
+    where_it_stopped,
+    write_run_files,
+)
 from blockmover.selection import (
     PART_SCORES,
     PART_SELECTION,
@@ -144,15 +152,36 @@ def train(
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise RunError(f"cannot create the run folder {out_dir} ({err.strerror or err})") from None
+        raise RunError(f"cannot create the run folder {out_dir}: {plain_cause(err)}") from None
     with lock_run_folder(out_dir):
         try:
             return _train(cfg, out_dir, data_dir, torch.device(device), progress, on_epoch)
-        except BaseException:
-            if created and {p.name for p in out_dir.iterdir()} == {LOCK}:
-                # Nothing was written (e.g. the data is missing): leave no empty folder behind.
+        except BaseException as stop:
+            empty = created and {p.name for p in out_dir.iterdir()} == {LOCK}
+            if empty:  # nothing was written (e.g. the data is missing): leave no empty folder
                 (out_dir / LOCK).unlink()
                 out_dir.rmdir()
+            if isinstance(stop, WriteError):  # the disk refused a file: say how to go on
+                room = stop.code in (errno.ENOSPC, errno.EDQUOT)
+                fix = (
+                    "once there is room (or give --out a copy of the folder on a disk with room)"
+                    if room
+                    else "once the folder can be written"
+                )
+                advice = (
+                    f"nothing was kept: run the same command again {fix}"
+                    if empty
+                    else where_it_stopped(out_dir, cfg, f"run the same command again {fix} and")
+                )
+                raise WriteError(stop.path, stop.cause, stop.code, advice) from None
+            if isinstance(stop, KeyboardInterrupt):  # Ctrl-C, or SIGTERM through the CLI
+                signum = stop.signum if isinstance(stop, Interrupted) else None
+                note = (
+                    "nothing was kept: run the same command again to start"
+                    if empty
+                    else where_it_stopped(out_dir, cfg, "run the same command again and")
+                )
+                raise Interrupted(signum, note) from None
             raise
 
 
