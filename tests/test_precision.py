@@ -11,13 +11,21 @@ from toys import TINY, forward, tiny_config, toy_batch
 
 from blockmover.checkpoint import BEST, load_weights
 from blockmover.config import Precision
+from blockmover.errors import TrainingError
 from blockmover.model import build_model
-from blockmover.train import PRECISIONS, train
+from blockmover.train import PRECISIONS, precision_supported, train
 
 CPU = torch.device("cpu")
+BF16_HERE = precision_supported(Precision.BF16, CPU)
+needs_bf16 = pytest.mark.skipif(
+    not BF16_HERE, reason="this CPU has no bfloat16 LSTM kernels (AVX512-BF16 or AMX)"
+)
 
 
-@pytest.mark.parametrize("precision", list(PRECISIONS))
+@pytest.mark.parametrize(
+    "precision",
+    [pytest.param(p, marks=needs_bf16 if p == Precision.BF16 else ()) for p in PRECISIONS],
+)
 @pytest.mark.parametrize("name", ["full", "last-hidden", "dual", "non-joint", "bisk-rnn"])
 def test_each_precision_runs_every_model_family_in_its_arithmetic(
     precision: Precision, name: str
@@ -40,6 +48,15 @@ def test_each_precision_runs_every_model_family_in_its_arithmetic(
         assert not torch.equal(back, getattr(exact, field))  # it did compute in bfloat16
 
 
+@pytest.mark.skipif(BF16_HERE, reason="this CPU has bfloat16 LSTM kernels")
+def test_bf16_on_a_cpu_without_its_kernels_is_a_clear_error(tmp_path, data_dir) -> None:
+    cfg = tiny_config("full", ["train.precision=bf16"])
+    with pytest.raises(TrainingError, match="train.precision=fp32"):
+        train(cfg, tmp_path / "run", data_dir)
+    assert not (tmp_path / "run").exists()  # nothing written, no empty folder left
+
+
+@needs_bf16
 @pytest.mark.slow
 def test_a_bf16_run_trains_keeps_float32_weights_and_is_its_own_arithmetic(
     tmp_path, data_dir

@@ -104,6 +104,19 @@ PRECISIONS: dict[Precision, Callable[[torch.device], AbstractContextManager[Any]
 weights, Adam's state, the loss and every dev score stay float32)."""
 
 
+def precision_supported(precision: Precision, device: torch.device) -> bool:
+    """Whether this machine runs the model's LSTM in `precision`: bfloat16 on a CPU needs
+    oneDNN's bfloat16 kernels (AVX512-BF16 or AMX); elsewhere oneDNN refuses the LSTM."""
+    if precision == Precision.FP32 or device.type != "cpu":
+        return True
+    try:
+        with PRECISIONS[precision](device):
+            nn.LSTM(2, 2, batch_first=True)(torch.zeros(1, 1, 2))
+    except RuntimeError:
+        return False
+    return True
+
+
 CLIP_SCOPES: dict[ClipScope, Callable[[list[list[nn.Parameter]]], list[list[nn.Parameter]]]] = {
     ClipScope.JOINT: lambda groups: [[p for group in groups for p in group]],
     ClipScope.PER_MODEL: lambda groups: groups,
@@ -195,6 +208,11 @@ def _train(
 ) -> Path:
     # The folder is checked before the data loads: a run folder that cannot resume fails at once.
     resume = resume_point(cfg, out_dir)
+    if not precision_supported(Precision(cfg.train.precision), device):
+        raise TrainingError(
+            f"train.precision={cfg.train.precision} needs a CPU with bfloat16 kernels "
+            "(AVX512-BF16 or AMX) and this one has none: train with train.precision=fp32"
+        )
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
     train_examples, dev_examples = selection_splits(cfg, data_dir)
