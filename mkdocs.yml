@@ -51,6 +51,7 @@ nav:
   - Usage: usage.md
   - Results: results.md
   - Placement: placement.md
+  - Labeled data: labeled.md
   - Fidelity: fidelity.md
   - The best model: best.md
   - The protocol: protocol.md

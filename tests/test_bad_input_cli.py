@@ -65,7 +65,7 @@ BAD_WORLD_INPUTS = [
     ("two coordinates", "w.json", "[[0, 0.0762]]", [], ["block 0", "got 2"]),
     ("below the table", "w.json", "[[0, -0.5, 0]]", [], ["block 0, y = -0.5", "0 to 3 m"]),
     ("off the board", "w.json", json.dumps([B, [0, 0.1, 7]]), [], ["block 1, z = 7"]),
-    ("an object", "w.json", '{"blocks": []}', [], ["list of blocks", "dict"]),
+    ("an object", "w.json", '{"positions": []}', [], ['without "blocks"', "list of blocks"]),
     ("truncated scene", "s.json.gz", _truncated_scene(), [], ["s.json.gz", "damaged gzip"]),
     ("random bytes scene", "s.json.gz", bytes(range(256)), [], ["s.json.gz", "damaged gzip"]),
     ("scene without states", "s.json", '{"filename": "x"}\n', [], ["not a scene file"]),

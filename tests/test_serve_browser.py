@@ -78,6 +78,16 @@ SCENES = {
             "true_target": [0.0, TABLE_Y, 0.0],
         },
     ],
+    "labeled-dev": [
+        {
+            "id": "38_num3/9/0",
+            "world": WORLD_B,
+            "instruction": "move 7 below hp",
+            "labels": ["7", "hp", "heineken", "3"],
+            "true_source": 0,
+            "true_target": [-0.5, TABLE_Y, -0.65],
+        },
+    ],
 }
 
 
@@ -179,10 +189,17 @@ def test_predict_on_loaded_example(page) -> None:
     assert f"block {source}" in result
     assert "zzthing" in result  # unknown words
     assert page.locator("#result-source").get_attribute("data-index") == str(source)
-    # The world is the scene's, unmodified: the truth is drawn and scored.
+    # A sentence of one's own: the example's truth is not the answer to it, so it is not shown.
+    assert page.locator("#true-source").count() == 0
+    assert "not the example's own" in result
+    assert "correct" not in result and "wrong" not in result
+    # The example's own sentence in its own world: the truth is drawn and scored.
+    page.fill("#instruction", "slide the block up")
+    page.click("#predict")
+    expect(page.locator("#true-source")).to_have_count(1)
     assert page.locator("#true-source").get_attribute("data-index") == "1"
     assert page.locator("#true-target").count() == 1
-    assert "correct" in result
+    assert "correct" in page.inner_text("#result")
     assert page.locator("#error").is_hidden()
 
 
@@ -229,8 +246,11 @@ def test_drag_block_changes_prediction(page) -> None:
     assert WORLD_A[0][0] == -0.6  # the page changed its copy only
 
     page.click("#reset")
-    assert page.locator("#true-source").count() == 1
     assert page.locator("#pred-target").count() == 0
+    assert page.locator("#true-source").count() == 0  # the world is back, the sentence is not
+    page.fill("#instruction", "move the right block")
+    page.click("#predict")
+    expect(page.locator("#true-source")).to_have_count(1)
 
 
 def test_bad_input_shows_error(page) -> None:
@@ -267,3 +287,22 @@ def test_placed_block_is_drawn_and_the_readout_switch_is_sent(page) -> None:
     assert options == ["default (expectation)", "expectation", "most-probable"]
     page.select_option("#readout", "most-probable")
     expect(page.locator("#result")).to_contain_text("most-probable")
+
+
+def test_a_labeled_scene_draws_its_labels_and_sends_them(page) -> None:
+    page.select_option("#split", "labeled-dev")
+    expect(page.locator("#instruction")).to_have_value("move 7 below hp")
+    faces = page.locator("#board .block .label")
+    expect(faces).to_have_count(4)
+    assert sorted(faces.all_text_contents()) == sorted(["7", "hp", "heine.", "3"])
+    requests: list[dict] = []
+    page.on(
+        "request",
+        lambda req: (
+            requests.append(req.post_data_json) if req.url.endswith("/api/predict") else None
+        ),
+    )
+    page.click("#predict")
+    page.wait_for_selector("#pred-target")
+    assert requests and requests[-1]["labels"] == ["7", "hp", "heineken", "3"]
+    assert page.locator("#error").is_hidden()

@@ -23,6 +23,8 @@
     original: null,      // the loaded world, for Reset
     scene: null,         // the loaded example (with true_source / true_target), or null
     modified: false,     // the world no longer equals the scene's
+    labels: null,        // the blocks' labels (a labeled scene's digits or logos), or null
+    asked: null,         // the instruction the shown prediction answered
     prediction: null,
     busy: false,
     drag: null,
@@ -148,12 +150,12 @@
         "data-index": i,
         transform: `translate(${sx} ${sy})`,
       }, g);
-      let tip = `block ${i}: x=${fmt(b[0])} y=${fmt(b[1])} z=${fmt(b[2])} m, level ${lv}`;
+      let tip = `block ${i}${state.labels ? ` (${blockName(i)})` : ""}: x=${fmt(b[0])} y=${fmt(b[1])} z=${fmt(b[2])} m, level ${lv}`;
       if (refProbs) tip += `\nreference p=${pct(refProbs[i])}`;
       if (srcProbs) tip += `\nsource p=${pct(srcProbs[i])}`;
       svg("title", {}, grp).textContent = tip;
       svg("rect", { x: -HALF, y: -HALF, width: SIDE, height: SIDE, rx: 0.008, fill: color.fill, class: "face" }, grp);
-      svg("text", { x: 0, y: 0.02, class: "label" + (color.dark ? " on-dark" : ""), "text-anchor": "middle" }, grp).textContent = String(i);
+      svg("text", { x: 0, y: 0.02, class: "label" + (color.dark ? " on-dark" : ""), "text-anchor": "middle" }, grp).textContent = blockName(i).length > 6 ? blockName(i).slice(0, 5) + "." : blockName(i);
       if (lv > 0) {
         svg("circle", { cx: HALF - 0.024, cy: -HALF + 0.024, r: 0.022, class: "level-badge" }, grp);
         svg("text", { x: HALF - 0.024, y: -HALF + 0.0355, class: "level-text", "text-anchor": "middle" }, grp).textContent = String(lv);
@@ -179,12 +181,22 @@
     return g;
   }
 
+  // The example's truth holds only for its own world and its own sentence.
+  function truthHolds(text) {
+    return Boolean(state.scene) && !state.modified &&
+      String(text || "").trim() === String(state.scene.instruction || "").trim();
+  }
+
+  function blockName(i) {
+    return state.labels && typeof state.labels[i] === "string" ? state.labels[i] : String(i);
+  }
+
   function drawOverlay() {
     const g = $("#overlay");
     g.replaceChildren();
     const n = state.world.length;
-    // Ground truth, only while the world is exactly the scene's.
-    if (state.scene && !state.modified) {
+    // Ground truth, only while the world and the sentence are exactly the scene's.
+    if (truthHolds(state.prediction ? state.asked : instructionBox.value)) {
       const ts = state.scene.true_source;
       if (Number.isInteger(ts) && ts >= 0 && ts < n) {
         const { sx, sy } = drawPos(state.world[ts]);
@@ -301,7 +313,10 @@
     }
     if (typeof p.readout === "string") row(dl, "Read-out", p.readout, "sub");
 
-    const truth = state.scene && !state.modified ? state.scene : null;
+    const truth = truthHolds(state.asked) ? state.scene : null;
+    if (state.scene && !truth) {
+      row(dl, "Truth", state.modified ? "not shown: the world was moved" : "not shown: the instruction is not the example's own", "sub");
+    }
     if (truth) {
       const ok = truth.true_source === p.source;
       const dd = row(dl, "True source", `block ${truth.true_source}`, "truth");
@@ -409,6 +424,7 @@
     state.world = world.map((b) => b.slice());
     state.original = world.map((b) => b.slice());
     state.scene = scene;
+    state.labels = scene && Array.isArray(scene.labels) ? scene.labels.slice() : null;
     state.modified = false;
     state.prediction = null;
     showError("");
@@ -471,9 +487,11 @@
         headers: { "Content-Type": "application/json" },
         body: JSON.stringify(Object.assign(
           { world: state.world, instruction: instructionBox.value },
+          state.labels ? { labels: state.labels } : {},
           readoutSel && readoutSel.value ? { readout: readoutSel.value } : {})),
       });
       state.prediction = result;
+      state.asked = instructionBox.value;
       renderResult();
       redraw();
     } catch (err) {
