@@ -397,6 +397,23 @@ def vocabulary_texts(examples: list[Example]) -> list[str]:
     return [ex.instruction for ex in examples] + sorted(labels)
 
 
+def length_bucketed_batches(
+    lengths: torch.Tensor, batch_size: int, generator: torch.Generator, pool: int = 16
+) -> list[torch.Tensor]:
+    """Shuffled batches of similar instruction length (beyond the paper, for speed: a batch is cut to its
+    longest instruction, so mixing lengths wastes LSTM and CNN work on padding).
+
+    Examples are shuffled, taken `pool` batches at a time, sorted by length inside the pool, cut
+    into batches, and the batches shuffled again.
+    """
+    order = torch.randperm(len(lengths), generator=generator)
+    batches = []
+    for chunk in order.split(batch_size * pool):
+        chunk = chunk[torch.argsort(lengths[chunk], stable=True)]
+        batches += list(chunk.split(batch_size))
+    return [batches[i] for i in torch.randperm(len(batches), generator=generator)]
+
+
 def epoch_rows(
     data: Batch, labeled_per_epoch: int, generator: torch.Generator
 ) -> tuple[torch.Tensor | None, torch.Tensor]:

@@ -9,6 +9,7 @@ before the trainer writes anything, so a resume that fails leaves the folder as 
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import platform
@@ -31,7 +32,7 @@ from blockmover.checkpoint import (
 from blockmover.config import Config, TrainData, config_from_dict, config_to_dict, config_yaml
 from blockmover.data import DATASETS, TRAIN_DATASETS, Vocab
 from blockmover.download import DATA_FILES
-from blockmover.errors import BlockmoverError, RunError, TrainingError
+from blockmover.errors import BlockmoverError, Interrupted, RunError, TrainingError, WriteError
 from blockmover.losses import Criterion
 from blockmover.model import ModelFamily
 from blockmover.optim import Adam
@@ -43,6 +44,7 @@ __all__ = [
     "restore",
     "resumable",
     "resume_point",
+    "stopped",
     "where_it_stopped",
     "write_run_files",
 ]
@@ -187,3 +189,30 @@ def where_it_stopped(out_dir: Path, cfg: Config, again: str) -> str:
         return f"{out_dir} holds all {done} epochs, finished"
     saved = f"{done} of {cfg.train.epochs} epochs finished" if done else "no epoch finished yet"
     return f"{out_dir} is whole, {saved}: {again} it resumes from epoch {done}"
+
+
+def stopped(stop: BaseException, out_dir: Path, cfg: Config, empty: bool) -> BaseException | None:
+    """The error a run stopped by a refused file or a signal ends with, saying what it kept and
+    how to go on (`empty`: the folder was new and was removed), or None for any other error."""
+    if isinstance(stop, WriteError):  # the disk refused a file
+        room = stop.code in (errno.ENOSPC, errno.EDQUOT)
+        fix = (
+            "once there is room (or give --out a copy of the folder on a disk with room)"
+            if room
+            else "once the folder can be written"
+        )
+        advice = (
+            f"nothing was kept: run the same command again {fix}"
+            if empty
+            else where_it_stopped(out_dir, cfg, f"run the same command again {fix} and")
+        )
+        return WriteError(stop.path, stop.cause, stop.code, advice)
+    if isinstance(stop, KeyboardInterrupt):  # Ctrl-C, or SIGTERM through the CLI
+        signum = stop.signum if isinstance(stop, Interrupted) else None
+        note = (
+            "nothing was kept: run the same command again to start"
+            if empty
+            else where_it_stopped(out_dir, cfg, "run the same command again and")
+        )
+        return Interrupted(signum, note)
+    return None

@@ -11,7 +11,6 @@ at any point resumes from its last finished epoch with the same numbers (`resume
 
 from __future__ import annotations
 
-import errno
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
@@ -49,12 +48,13 @@ from blockmover.data import (
     Batch,
     Vocab,
     epoch_rows,
+    length_bucketed_batches,
     make_batch,
     mirror_table,
     selection_splits,
     vocabulary_texts,
 )
-from blockmover.errors import Interrupted, RunError, TrainingError, WriteError
+from blockmover.errors import RunError, TrainingError
 from blockmover.files import plain_cause
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.model import ModelFamily, build_model
@@ -63,7 +63,7 @@ from blockmover.resume import (
     provenance,
     restore,
     resume_point,
-    where_it_stopped,
+    stopped,
     write_run_files,
 )
 from blockmover.selection import (
@@ -88,6 +88,7 @@ __all__ = [  # selection's and augment's names stay importable from here
     "WeightAverage",
     "add_noise",
     "clip_gradients",
+    "length_bucketed_batches",
     "mirror_batch",
     "provenance",
     "score_split",
@@ -174,27 +175,9 @@ def train(
             if empty:  # nothing was written (e.g. the data is missing): leave no empty folder
                 (out_dir / LOCK).unlink()
                 out_dir.rmdir()
-            if isinstance(stop, WriteError):  # the disk refused a file: say how to go on
-                room = stop.code in (errno.ENOSPC, errno.EDQUOT)
-                fix = (
-                    "once there is room (or give --out a copy of the folder on a disk with room)"
-                    if room
-                    else "once the folder can be written"
-                )
-                advice = (
-                    f"nothing was kept: run the same command again {fix}"
-                    if empty
-                    else where_it_stopped(out_dir, cfg, f"run the same command again {fix} and")
-                )
-                raise WriteError(stop.path, stop.cause, stop.code, advice) from None
-            if isinstance(stop, KeyboardInterrupt):  # Ctrl-C, or SIGTERM through the CLI
-                signum = stop.signum if isinstance(stop, Interrupted) else None
-                note = (
-                    "nothing was kept: run the same command again to start"
-                    if empty
-                    else where_it_stopped(out_dir, cfg, "run the same command again and")
-                )
-                raise Interrupted(signum, note) from None
+            said = stopped(stop, out_dir, cfg, empty)  # a refused file or a signal: how to go on
+            if said is not None:
+                raise said from None
             raise
 
 
@@ -325,23 +308,6 @@ def _train(
         if bar:
             bar.stop()
     return out_dir
-
-
-def length_bucketed_batches(
-    lengths: torch.Tensor, batch_size: int, generator: torch.Generator, pool: int = 16
-) -> list[torch.Tensor]:
-    """Shuffled batches of similar instruction length (ours, for speed: a batch is cut to its
-    longest instruction, so mixing lengths wastes LSTM and CNN work on padding).
-
-    Examples are shuffled, taken `pool` batches at a time, sorted by length inside the pool, cut
-    into batches, and the batches shuffled again.
-    """
-    order = torch.randperm(len(lengths), generator=generator)
-    batches = []
-    for chunk in order.split(batch_size * pool):
-        chunk = chunk[torch.argsort(lengths[chunk], stable=True)]
-        batches += list(chunk.split(batch_size))
-    return [batches[i] for i in torch.randperm(len(batches), generator=generator)]
 
 
 def _train_epoch(
