@@ -125,7 +125,7 @@ def test_gradient_reaches_every_parameter(name):
     """Through the criterion's total, as training computes it (a sampling stage for sampling
     configs, so the REINFORCE baseline learns too)."""
     cfg = tiny_config(name)
-    vocab, batch = toy_batch(size=4, blocks=5)
+    vocab, batch = toy_batch(size=4, blocks=5, labeled=cfg.model.block_labels)
     model = build_model(cfg.model, len(vocab))
     criterion = Criterion(cfg.loss, model.sentence_dim)
     stage = Stage(3 if cfg.loss.target == TargetLoss.SAMPLING else 0)

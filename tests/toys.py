@@ -34,8 +34,9 @@ SENTENCES = [
 ]
 
 
-def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0):
-    """A random batch of worlds (metres, on the table) with toy sentences."""
+def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0, labeled: bool = False):
+    """A random batch of worlds (metres, on the table) with toy sentences; `labeled`: block j
+    carries the label "j", which each sentence's last word spells for one block."""
     rng = np.random.default_rng(seed)
     worlds = [
         np.c_[
@@ -46,10 +47,12 @@ def toy_batch(size: int = 4, blocks: int = 5, seed: int = 0):
     texts = [
         f"{SENTENCES[i % len(SENTENCES)]} {i}" for i in range(size)
     ]  # one word tells them apart
-    vocab = Vocab.build(texts)
+    names = [str(j) for j in range(blocks)]
+    vocab = Vocab.build(texts + names if labeled else texts)
     sources = [int(i % blocks) for i in range(size)]
     targets = [w[(s + 1) % blocks] + [0.1524, 0, 0] for w, s in zip(worlds, sources, strict=True)]
-    return vocab, collate(worlds, [vocab.encode(t) for t in texts], sources, targets)
+    labels = [vocab.label_ids(names) for _ in worlds] if labeled else None
+    return vocab, collate(worlds, [vocab.encode(t) for t in texts], sources, targets, labels)
 
 
 def forward(model, batch):
