@@ -4,12 +4,14 @@ where MkDocs (the `docs` extra), Playwright or Chromium is absent."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import http.server
 import shutil
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -78,9 +80,16 @@ def test_the_site_navigates_and_searches(site_url: str, tmp_path: Path) -> None:
         assert "Results" in page.locator("article h1").first.inner_text()
         assert page.locator("article table").count() >= 2  # Tables 1 and 2
         page.locator("label.md-search__icon, .md-search__input").first.click()
-        page.locator("input.md-search__input").fill("bootstrap")
+        query = page.locator("input.md-search__input")
         hits = page.locator(".md-search-result__item")
-        hits.first.wait_for()
+        # The search index is built in a web worker after the page loads; a query typed before
+        # it is ready can go unanswered, so the query is typed again until the worker answers.
+        deadline = time.monotonic() + 60
+        while hits.count() == 0 and time.monotonic() < deadline:
+            query.fill("")
+            query.press_sequentially("bootstrap", delay=20)
+            with contextlib.suppress(sync_api.TimeoutError):
+                hits.first.wait_for(timeout=3_000)
         assert hits.count() > 0
         shot = tmp_path / "site.png"  # what a reader sees: the search results over the page
         page.screenshot(path=str(shot), full_page=False)
