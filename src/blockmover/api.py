@@ -94,11 +94,6 @@ class BlockMover:
         self.readout = self.readout_asked or readout_of(members[0].config.loss)
         self.target_mode = _target_mode(self.readout)
 
-    @property
-    def reads_labels(self) -> bool:
-        """Whether the model reads block labels (`model.block_labels`); else labels are ignored."""
-        return bool(self.members[0].config.model.block_labels)
-
     def predict(
         self,
         world: list[list[float]],

@@ -400,8 +400,8 @@ def vocabulary_texts(examples: list[Example]) -> list[str]:
 def length_bucketed_batches(
     lengths: torch.Tensor, batch_size: int, generator: torch.Generator, pool: int = 16
 ) -> list[torch.Tensor]:
-    """Shuffled batches of similar instruction length (beyond the paper, for speed: a batch is cut to its
-    longest instruction, so mixing lengths wastes LSTM and CNN work on padding).
+    """Shuffled batches of similar instruction length (beyond the paper, for speed: a batch is
+    cut to its longest instruction, so mixing lengths wastes LSTM and CNN work on padding).
 
     Examples are shuffled, taken `pool` batches at a time, sorted by length inside the pool, cut
     into batches, and the batches shuffled again.
