@@ -15,7 +15,7 @@ import pytest
 
 from blockmover.constants import BLOCK_LENGTH as S
 from blockmover.constants import BOARD_HALF_EXTENT, TABLE_Y
-from blockmover.placement import INSIDE, occupiable, place, without_source
+from blockmover.placement import INSIDE, MAX_PLACED_BLOCKS, occupiable, place, without_source
 
 Y0 = TABLE_Y
 LIMIT = BOARD_HALF_EXTENT - S / 2  # the farthest a placed block's centre may be from the centre
@@ -283,3 +283,17 @@ def test_the_raw_targets_of_the_shipped_weights_often_cannot_be_occupied(
         for ex, t in zip(examples, prediction.target.astype(float), strict=True)
     ]
     assert 0.3 < np.mean(ok) < 0.7
+
+
+def test_a_world_of_the_most_blocks_placement_takes_and_one_more() -> None:
+    """Sets of blocks are integers of bits: the 52nd block (the highest bit) still counts, and
+    a 53rd is refused rather than read wrongly."""
+    n = MAX_PLACED_BLOCKS
+    # A row of blocks along z at x = 0, the last one (the highest top, so the highest bit) a
+    # second level on the first.
+    world = np.array([[[0.0, Y0, -0.8 + 0.031 * k] for k in range(n)]])
+    world[0, -1] = [0.0, Y0 + S, -0.8]
+    placed = place(world, np.ones((1, n), dtype=bool), np.array([[0.0, Y0 + 2 * S, -0.8]]))
+    np.testing.assert_allclose(placed[0], [0.0, Y0 + 2 * S, -0.8], atol=1e-5)  # on the stack
+    with pytest.raises(ValueError, match="at most"):
+        place(np.zeros((1, n + 1, 3)), np.ones((1, n + 1), dtype=bool), np.zeros((1, 3)))

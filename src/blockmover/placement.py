@@ -30,7 +30,9 @@ board's edges, and likewise in z; the point of such a region nearest the target 
 own (x, z) clipped to the board, or lies on those lines, at one of their crossings or where the
 perpendicular from the target meets one. So the candidates are every pair (x, z) with x among
 {clipped target x, x_j ± s, x_j ± s/2, ±(E - s/2)} and z alike: (4N + 3)^2 poses for N blocks,
-each scored by the rule above, vectorised over the batch and the candidates.
+each scored by the rule above, vectorised over the batch and the candidates. A set of blocks (those
+a footprint overlaps, those whose top face holds a centre) is one integer of bits, so that a pose
+is scored by a few operations on integers rather than one per block.
 
 `occupiable` is the looser test a finished prediction is judged by: a height within a quarter
 block of what stands under its footprint (or of the table), and no block overlapped by more than a
@@ -46,7 +48,7 @@ import numpy as np
 
 from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT, TABLE_Y
 
-__all__ = ["INSIDE", "TIE_METRES", "occupiable", "place", "without_source"]
+__all__ = ["INSIDE", "MAX_PLACED_BLOCKS", "TIE_METRES", "occupiable", "place", "without_source"]
 
 TIE_METRES = 1e-9
 """Metres: distances within this of the smallest are a tie (the tie rule decides between them):
@@ -58,8 +60,12 @@ within a top face or the board), so that a placed pose keeps to the rule in any 
 arithmetic that checks it; the pose found is nearest to within this."""
 
 _CHUNK_ELEMENTS = 2**22
-"""About this many (example, candidate, block) elements are scored at once: memory stays in the
-tens of megabytes for a whole split."""
+"""About this many (example, candidate) elements are scored at once: memory stays in the tens of
+megabytes for a whole split."""
+
+MAX_PLACED_BLOCKS = 52
+"""The most blocks a world may have for `place`: a set of blocks is one integer of bits, which
+stays exact as a float64 (it has 53 bits)."""
 
 
 def without_source(block_mask: np.ndarray, source: np.ndarray) -> np.ndarray:
@@ -92,7 +98,10 @@ def place(
     placed = np.full((size, 3), np.nan)
     if size == 0:
         return placed
-    per_example = (4 * blocks + 3) ** 2 * max(blocks, 1)
+    if blocks > MAX_PLACED_BLOCKS:
+        raise ValueError(f"placement takes at most {MAX_PLACED_BLOCKS} blocks, not {blocks}")
+    candidates = 4 * blocks + 3  # along each axis
+    per_example = candidates * (candidates + blocks)
     step = max(1, _CHUNK_ELEMENTS // per_example)
     for start in range(0, size, step):  # chunks of examples, for memory: never one at a time
         rows = slice(start, start + step)
@@ -128,15 +137,25 @@ def _place(
 
     cx, cz = axis(bx, target[:, 0]), axis(bz, target[:, 2])  # (B, X), (B, Z)
     # Per axis, which blocks a candidate's footprint overlaps and which top faces hold its
-    # centre (NaN compares False: absent blocks and their candidates drop out).
+    # centre (NaN compares False: absent blocks and their candidates drop out), each set of
+    # blocks one integer of bits: bit n is block n in the order of their tops, lowest first.
+    lowest_first = np.argsort(np.where(np.isnan(top), -np.inf, top), axis=1, kind="stable")
+    bx, bz, top = (np.take_along_axis(v, lowest_first, 1) for v in (bx, bz, top))  # (B, N)
     dx = np.abs(cx[:, :, None] - bx[:, None, :])  # (B, X, N)
     dz = np.abs(cz[:, :, None] - bz[:, None, :])  # (B, Z, N)
-    over = (dx < s)[:, :, None, :] & (dz < s)[:, None, :, :]  # (B, X, Z, N)
-    held = (dx <= s / 2)[:, :, None, :] & (dz <= s / 2)[:, None, :, :]
-    tops = np.where(over, top[:, None, None, :], -np.inf)  # (B, X, Z, N)
-    height = np.maximum(tops.max(-1), table_y)  # (B, X, Z): h(x, z)
-    rests = held & (np.abs(top[:, None, None, :] - height[..., None]) <= s / 4)  # (B, X, Z, N)
-    stable = (height <= table_y) | rests.any(-1)  # (B, X, Z)
+    over = _bits(dx < s)[:, :, None] & _bits(dz < s)[:, None, :]  # (B, X, Z): footprints
+    held = _bits(dx <= s / 2)[:, :, None] & _bits(dz <= s / 2)[:, None, :]  # top faces
+    # The highest bit set is the highest top under the footprint (exact: fewer than 53 bits).
+    highest = np.frexp(over.astype(np.float64))[1] - 1  # (B, X, Z); -1: no block under it
+    # h(x, z) is one of max(top_k, y0) or y0 alone (k = N); the blocks whose top lies within a
+    # quarter block of each such height, as bits.
+    size, blocks = top.shape
+    levels = np.maximum(np.concatenate([top, np.full((size, 1), table_y)], 1), table_y)
+    near = _bits(np.abs(top[:, None, :] - levels[:, :, None]) <= s / 4)  # (B, N + 1)
+    which = np.where(highest >= 0, highest, blocks).reshape(size, -1)  # (B, X*Z)
+    height = np.take_along_axis(levels, which, 1).reshape(highest.shape)  # (B, X, Z): h(x, z)
+    rests = held & np.take_along_axis(near, which, 1).reshape(highest.shape)  # (B, X, Z)
+    stable = (height <= table_y) | (rests != 0)  # (B, X, Z)
     on_board = (np.abs(cx) <= limit)[:, :, None] & (np.abs(cz) <= limit)[:, None, :]
     gap = (
         (cx[:, :, None] - target[:, 0, None, None]) ** 2
@@ -145,19 +164,24 @@ def _place(
     )  # (B, X, Z): squared distance to the target
     distance = np.where(stable & on_board, np.sqrt(gap), np.inf)  # (B, X, Z)
 
-    size = distance.shape[0]
     xs = np.broadcast_to(cx[:, :, None], distance.shape).reshape(size, -1)  # (B, X*Z)
     zs = np.broadcast_to(cz[:, None, :], distance.shape).reshape(size, -1)
     ys = height.reshape(size, -1)
     flat = distance.reshape(size, -1)
     nearest = flat.min(-1, keepdims=True)  # (B, 1)
-    beaten = ~(flat <= nearest + TIE_METRES)  # (B, X*Z): not among the nearest
-    # np.lexsort sorts by its last key first: among the nearest, the lowest y, then x, then z.
-    order = np.lexsort((zs, xs, ys, beaten), axis=-1)[:, 0]  # (B,)
+    tied = flat <= nearest + TIE_METRES  # (B, X*Z): among the nearest
+    for key in (ys, xs, zs):  # among them the lowest y, then the smallest x, then z
+        tied &= key == np.where(tied, key, np.inf).min(-1, keepdims=True)
+    order = tied.argmax(-1)  # (B,)
     rows = np.arange(size)
     placed = np.stack([xs[rows, order], ys[rows, order], zs[rows, order]], axis=-1)  # (B, 3)
     found = np.isfinite(flat[rows, order]) & np.isfinite(target).all(-1)
     return np.where(found[:, None], placed, np.nan)
+
+
+def _bits(flags: np.ndarray) -> np.ndarray:
+    """(..., N) bool -> (...) uint64, bit n set where flags[..., n] (N < 53)."""
+    return (flags * (np.uint64(1) << np.arange(flags.shape[-1], dtype=np.uint64))).sum(-1)
 
 
 def occupiable(
