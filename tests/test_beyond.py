@@ -3,6 +3,7 @@ features, the probe set, the reference diagnostic and the shipped weights."""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -408,3 +409,49 @@ def test_a_model_with_count_features_reads_them_and_trains_through_them() -> Non
     assert linear.in_features == plain.block_encoder.linear.in_features + 16  # type: ignore[attr-defined]
     forward(model, batch).source_logits.logsumexp(-1).sum().backward()
     assert linear.weight.grad is not None and linear.weight.grad[:, -16:].abs().sum() > 0
+
+
+def _einsum_relation_layer(layer, blocks, block_mask, relations, hidden, word_mask):
+    """RelationLayer.forward written with one einsum per product of heads (its first form)."""
+
+    def split(x):
+        return x.view(*x.shape[:-1], layer.heads, layer.head_dim)
+
+    scale = layer.head_dim**-0.5
+    query = split(layer.word_query(layer.norm_words(blocks)))
+    key, value = (split(t) for t in layer.word_key_value(hidden).chunk(2, dim=-1))
+    logits = torch.einsum("bnhd,blhd->bhnl", query, key) * scale
+    logits = logits.masked_fill(~word_mask[:, None, None, :], float("-inf"))
+    read = torch.einsum("bhnl,blhd->bnhd", torch.softmax(logits, -1), value).flatten(2)
+    blocks = blocks + layer.dropout(layer.word_out(read))
+    parts = layer.query_key_value(layer.norm_blocks(blocks)).chunk(3, dim=-1)
+    query, key, value = (split(t) for t in parts)
+    logits = torch.einsum("bihd,bjhd->bhij", query, key) * scale
+    logits = logits + layer.relation_bias(relations).permute(0, 3, 1, 2)
+    weights = torch.softmax(logits.masked_fill(~block_mask[:, None, None, :], float("-inf")), -1)
+    read = torch.einsum("bhij,bjhd->bihd", weights, value)
+    read = read + torch.einsum("bhij,bijhd->bihd", weights, split(layer.relation_value(relations)))
+    blocks = blocks + layer.dropout(layer.block_out(read.flatten(2)))
+    return blocks + layer.dropout(layer.ffn(layer.norm_ffn(blocks)))
+
+
+@pytest.mark.parametrize("batch, blocks, words", [(6, 20, 25), (1, 7, 9)])
+def test_relation_layer_is_its_einsums_bit_for_bit(batch, blocks, words) -> None:
+    """The heads as batched matrix products give the einsums' values and gradients exactly,
+    dropout included (same seed), so `best` trains as it did before the rewrite."""
+    from blockmover.model.relational import RelationLayer, pairwise_relations
+
+    torch.manual_seed(0)
+    layer = RelationLayer(64, 256, 4, dropout=0.1)
+    state = torch.rand(batch, blocks, 64, requires_grad=True)
+    hidden = torch.randn(batch, words, 256, requires_grad=True)
+    relations = pairwise_relations(torch.randn(batch, blocks, 3) * 0.3)
+    block_mask = torch.arange(blocks) < blocks - 2
+    word_mask = torch.arange(words) < words - 3
+    block_mask, word_mask = block_mask.expand(batch, -1), word_mask.expand(batch, -1)
+    found = []
+    for forward in (layer, functools.partial(_einsum_relation_layer, layer)):
+        torch.manual_seed(1)
+        out = forward(state, block_mask, relations, hidden, word_mask)
+        found.append([out, *torch.autograd.grad(out.sum(), [state, hidden, *layer.parameters()])])
+    assert all(torch.equal(a, b) for a, b in zip(*found, strict=True))

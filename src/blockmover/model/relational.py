@@ -68,8 +68,11 @@ class RelationLayer(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
         self.dropout = nn.Dropout(dropout)
 
-    def _split(self, x: torch.Tensor) -> torch.Tensor:
-        return x.view(*x.shape[:-1], self.heads, self.head_dim)  # (..., H, d)
+    def _heads(self, x: torch.Tensor, parts: int) -> tuple[torch.Tensor, ...]:
+        """(B, T, parts * C) -> `parts` tensors (B, H, T, d): the heads side by side."""
+        batch, length, _ = x.shape
+        split = x.view(batch, length, parts, self.heads, self.head_dim)  # (B, T, parts, H, d)
+        return tuple(split[:, :, i].transpose(1, 2) for i in range(parts))
 
     def forward(
         self,
@@ -79,28 +82,34 @@ class RelationLayer(nn.Module):
         hidden: torch.Tensor,
         word_mask: torch.Tensor,
     ) -> torch.Tensor:
-        """(B, N, C), (B, N), (B, N, N, R), (B, L, D), (B, L) -> (B, N, C)."""
+        """(B, N, C), (B, N), (B, N, N, R), (B, L, D), (B, L) -> (B, N, C).
+
+        The heads' products are batched matrix products over (B, H), the same `bmm` calls an
+        einsum of them makes, so the values and gradients are the same bit for bit (a test
+        checks this against the einsums), with fewer operations around them.
+        """
+        batch, count, dim = blocks.shape
         scale = self.head_dim**-0.5
         # Blocks read the words.
-        query = self._split(self.word_query(self.norm_words(blocks)))  # (B, N, H, d)
-        key, value = self.word_key_value(hidden).chunk(2, dim=-1)  # (B, L, C) each
-        key, value = self._split(key), self._split(value)  # (B, L, H, d)
-        logits = torch.einsum("bnhd,blhd->bhnl", query, key) * scale  # (B, H, N, L)
+        (query,) = self._heads(self.word_query(self.norm_words(blocks)), 1)  # (B, H, N, d)
+        key, value = self._heads(self.word_key_value(hidden), 2)  # (B, H, L, d) each
+        logits = (query @ key.transpose(2, 3)) * scale  # (B, H, N, L)
         logits = logits.masked_fill(~word_mask[:, None, None, :], float("-inf"))
         weights = torch.softmax(logits, dim=-1)  # (B, H, N, L)
-        read = torch.einsum("bhnl,blhd->bnhd", weights, value).flatten(2)  # (B, N, C)
+        read = (weights @ value).transpose(1, 2).reshape(batch, count, dim)  # (B, N, C)
         blocks = blocks + self.dropout(self.word_out(read))
         # Blocks read each other.
-        query, key, value = self.query_key_value(self.norm_blocks(blocks)).chunk(3, dim=-1)
-        query, key, value = self._split(query), self._split(key), self._split(value)
-        logits = torch.einsum("bihd,bjhd->bhij", query, key) * scale  # (B, H, N, N)
+        query, key, value = self._heads(self.query_key_value(self.norm_blocks(blocks)), 3)
+        logits = (query @ key.transpose(2, 3)) * scale  # (B, H, N, N)
         logits = logits + self.relation_bias(relations).permute(0, 3, 1, 2)  # (B, H, N, N)
         logits = logits.masked_fill(~block_mask[:, None, None, :], float("-inf"))
         weights = torch.softmax(logits, dim=-1)  # (B, H, N, N)
-        edge = self._split(self.relation_value(relations))  # (B, N, N, H, d)
-        read = torch.einsum("bhij,bjhd->bihd", weights, value)  # (B, N, H, d)
-        read = read + torch.einsum("bhij,bijhd->bihd", weights, edge)  # (B, N, H, d)
-        blocks = blocks + self.dropout(self.block_out(read.flatten(2)))  # (B, N, C)
+        edge = self.relation_value(relations)  # (B, N, N, C)
+        edge = edge.view(batch, count, count, self.heads, self.head_dim)  # (B, N, N, H, d)
+        read = weights @ value  # (B, H, N, d)
+        read = read + torch.einsum("bhij,bijhd->bhid", weights, edge)  # (B, H, N, d)
+        read = read.transpose(1, 2).reshape(batch, count, dim)  # (B, N, C)
+        blocks = blocks + self.dropout(self.block_out(read))  # (B, N, C)
         return blocks + self.dropout(self.ffn(self.norm_ffn(blocks)))  # (B, N, C)
 
 
