@@ -12,6 +12,7 @@ import ast
 from pathlib import Path
 
 import pytest
+import torch
 
 import blockmover
 
@@ -137,3 +138,25 @@ def test_the_checker_sees_lazy_and_relative_imports():
         "blockmover.train",
     }
     assert layer_of("blockmover.train") > layer_of("blockmover.model.registry")
+
+
+@pytest.mark.parametrize("kernel_sizes", [[3, 4, 5], [2], [1, 3], [5, 2, 4]])
+def test_fused_convolutions_are_the_convolutions(kernel_sizes) -> None:
+    """CnnAttention.fuse (prediction's one product) gives every role's h_CNN to float rounding,
+    at padding too; training drops it and uses the convolutions again."""
+    from blockmover.model.attention import CnnAttention, fuse_for_prediction
+
+    torch.manual_seed(0)
+    attention = CnnAttention(hidden_dim=16, block_dim=8, kernel_sizes=kernel_sizes, filters=6)
+    attention.eval()
+    hidden = torch.randn(3, 7, 16)
+    word_mask = torch.arange(7) < torch.tensor([[7], [4], [1]])  # (3, 7)
+    hidden = hidden * word_mask[..., None]  # zero at padding, as the encoder gives it
+    with torch.no_grad():
+        expected = attention.contexts(hidden, word_mask)
+        fuse_for_prediction(attention)
+        assert attention.fused is not None
+        found = attention.contexts(hidden, word_mask)
+    torch.testing.assert_close(found, expected, rtol=0, atol=1e-5)
+    attention.train()
+    assert attention.fused is None

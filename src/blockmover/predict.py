@@ -17,6 +17,8 @@ their elementwise median (`combine="median"`); `blockmover reproduce` picks betw
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -33,6 +35,7 @@ from blockmover.constants import BLOCK_LENGTH, TABLE_Y
 from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks
 from blockmover.errors import InputError, RunError
 from blockmover.model import ModelFamily, build_model
+from blockmover.model.attention import fuse_for_prediction
 from blockmover.model.output import outputs_of, predicted_target, readout_of
 from blockmover.placement import place, without_source
 
@@ -102,6 +105,7 @@ def load_run(
         raise damaged_weights(path, str(err).strip().splitlines()[0][:160]) from None
     model.to(device)
     model.eval()
+    fuse_for_prediction(model)  # prediction's faster kernels: the same answers, other rounding
     return TrainedModel(run_dir, cfg, vocab, model, epoch)
 
 
@@ -218,6 +222,27 @@ def _per_block(weights: torch.Tensor, chosen: torch.Tensor) -> np.ndarray:
 
 COMBINES = ("mean", "median")
 
+SMALL_BATCH = 4
+"""Instructions: a batch of at most this many is predicted at one intra-op thread. One
+instruction is a few hundred small operations, for which a second OpenMP thread costs more in
+waking and waiting than it gives, and far more when another process holds the other core
+(docs/speed.md)."""
+
+
+@contextlib.contextmanager
+def intra_op_threads(threads: int | None) -> Iterator[None]:
+    """torch's intra-op threads set to `threads` (None: left as they are) for the block, then
+    set back. The count is the process's: a prediction in another thread meanwhile runs at it."""
+    before = torch.get_num_threads()
+    if threads is None or threads == before:
+        yield
+        return
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
 
 def predict(
     members: list[TrainedModel],
@@ -240,7 +265,8 @@ def predict(
     if combine not in COMBINES:
         raise InputError(f"combine cannot be {combine!r}: use one of {', '.join(COMBINES)}")
     chosen = readout_choice(readout)
-    with torch.inference_mode():
+    threads = 1 if len(batch.lengths) <= SMALL_BATCH else None
+    with torch.inference_mode(), intra_op_threads(threads):
         fields = _predict(members, batch, chunk, combine, chosen)
     blocks = without_source(batch.block_mask.cpu().numpy(), fields["source"])  # (B, N)
     placed = place(batch.world.cpu().numpy(), blocks, fields["target"], table_y)  # (B, 3)
@@ -256,7 +282,10 @@ def _predict(
 ) -> dict[str, Any]:
     """The model's fields of a Prediction (all but the placed target), in the batch's order."""
     device = next(members[0].model.parameters()).device
-    chunks = length_sorted_chunks(batch.lengths, chunk)
+    # A batch of at most one chunk runs in its own order: nothing to sort, nothing to unsort.
+    whole = len(batch.lengths) <= chunk
+    everything = [torch.arange(len(batch.lengths))]
+    chunks = everything if whole else length_sorted_chunks(batch.lengths, chunk)
     parts = []
     for rows in chunks:
         sub = batch.index(rows).to(device)
@@ -287,6 +316,8 @@ def _predict(
                 **words,
             }
         )
+    if whole:
+        return parts[0]
     unsort = torch.argsort(torch.cat(chunks)).numpy()
     length = batch.words.shape[1]
 

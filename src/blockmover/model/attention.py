@@ -122,6 +122,50 @@ class CnnAttention(nn.Module):
         self.filters = filters
         self.sentence_dim = len(kernel_sizes) * filters
         self.attention_matrix = _matrix(block_dim, self.sentence_dim)  # W_A, shared
+        self.fused: tuple[torch.Tensor, torch.Tensor] | None = None  # `fuse`: (K_w D, C), (C,)
+        self._window = (0, 0)  # `fuse`: the window's left padding and width
+
+    def fuse(self) -> None:
+        """For prediction only (ours): every convolution as one matrix product.
+
+        Each kernel's weights stand zero-padded in one window of the widest kernel's width, so
+        one im2col of H and one product give every filter of every kernel size: the same sums
+        with zero terms added, so the same values up to float rounding (about 1e-6), and on a
+        CPU faster than one convolution per kernel size (docs/speed.md). Training never uses
+        it: `train()` drops it, and `blockmover.predict.load_run` fuses a model it loads."""
+        convs = cast("list[nn.Conv1d]", list(self.convs))
+        left = max(c.kernel_size[0] // 2 for c in convs)  # the widest left padding
+        width = max(left - c.kernel_size[0] // 2 + c.kernel_size[0] for c in convs)
+        with torch.no_grad():
+            blocks = []
+            for conv in convs:
+                k = conv.kernel_size[0]
+                start = left - k // 2  # where this kernel's taps sit in the window
+                window = conv.weight.new_zeros(conv.out_channels, conv.in_channels, width)
+                window[..., start : start + k] = conv.weight  # (C_k, D, width)
+                blocks.append(window)
+            weight = torch.cat(blocks).permute(2, 1, 0).reshape(-1, sum(len(b) for b in blocks))
+            bias = torch.cat([cast(torch.Tensor, c.bias) for c in convs])
+        self.fused = (weight.contiguous(), bias)  # (width * D, C), (C,)
+        self._window = (left, width)
+
+    def train(self, mode: bool = True) -> CnnAttention:
+        if mode:
+            self.fused = None  # weights about to change: the fused copy would go stale
+        return cast(CnnAttention, super().train(mode))
+
+    def _fused_contexts(self, hidden: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
+        """`contexts` of every role through the fused product: (B, L, D) -> (B, roles, K * F)."""
+        weight, bias = cast("tuple[torch.Tensor, torch.Tensor]", self.fused)
+        left, width = self._window
+        batch, length, dim = hidden.shape
+        padded = F.pad(hidden, (0, 0, left, width - 1 - left))  # (B, L + width - 1, D)
+        windows = padded.unfold(1, width, 1).transpose(2, 3)  # (B, L, width, D)
+        columns = windows.reshape(batch * length, width * dim)  # (B L, width D)
+        maps = torch.addmm(bias, columns, weight).view(batch, length, -1)  # (B, L, K * roles * F)
+        maps = maps.masked_fill_(~word_mask[..., None], float("-inf"))
+        pooled = maps.amax(dim=1).view(batch, len(self.convs), len(ROLES), self.filters)
+        return torch.relu(pooled.transpose(1, 2).reshape(batch, len(ROLES), -1))
 
     def contexts(
         self, hidden: torch.Tensor, word_mask: torch.Tensor, roles: tuple[str, ...] = ROLES
@@ -132,6 +176,8 @@ class CnnAttention(nn.Module):
         in place: ReLU is monotone, so the values are the same bit for bit and so are the
         gradients (ties split alike), with two fewer passes over the (B, roles * F, L) maps.
         """
+        if self.fused is not None and not self.training and tuple(roles) == ROLES:
+            return self._fused_contexts(hidden, word_mask)
         batch, length, _ = hidden.shape
         # Contiguous once here, not once inside each convolution.
         channels = hidden.transpose(1, 2).contiguous()  # (B, D, L)
@@ -277,6 +323,14 @@ ATTENTION: dict[Attention, Callable[[ModelConfig], AttentionModule]] = {
     Attention.DUAL: lambda cfg: DualAttention(cfg.hidden_dim, cfg.block_dim),
 }
 """`model.attention` -> the module it builds from the model config; add a variant here."""
+
+
+def fuse_for_prediction(model: nn.Module) -> None:
+    """Every CnnAttention of `model` fused (`CnnAttention.fuse`): a loaded model that predicts.
+    The model's parameters are left as they are; `model.train()` undoes it."""
+    for module in model.modules():
+        if isinstance(module, CnnAttention):
+            module.fuse()
 
 
 def build_attention(cfg: ModelConfig) -> AttentionModule:
