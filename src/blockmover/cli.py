@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import gc
 import json
 import os
 import signal
@@ -142,6 +143,29 @@ def _quiet_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
 
 
+@contextlib.contextmanager
+def heavy_imports() -> Iterator[None]:
+    """For a command's imports of torch and the modules built on it: Python's cyclic garbage
+    collector is off during the block; after it, everything alive is frozen (`gc.freeze`) and
+    the collector is back on as it was (on, unless the caller had turned it off).
+
+    Importing torch makes about 150,000 objects the collector tracks, and the collections their
+    making triggers traverse them again and again; at exit the interpreter's last collections
+    traverse them once more. Together that was 0.4-0.7 s of a 2.4 s `blockmover predict`.
+    Frozen objects (modules, classes, functions: alive until the process ends anyway) sit in a
+    permanent generation that no later collection, nor the one at exit, traverses. The
+    collector runs as before during the command itself: training and serving collect as they
+    always did."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+        gc.freeze()
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def _device(device: str | None) -> str:
     import torch
 
@@ -158,7 +182,8 @@ def _device(device: str | None) -> str:
 
 def _version(value: bool) -> None:
     if value:
-        import torch
+        with heavy_imports():
+            import torch
 
         typer.echo(f"blockmover {blockmover.__version__} (torch {torch.__version__})")
         raise typer.Exit()
@@ -214,7 +239,9 @@ def train(
     Interrupted and run again with the same --out, it resumes from the last finished epoch.
     """
     from blockmover.config import load_config
-    from blockmover.train import train as run_training
+
+    with heavy_imports():
+        from blockmover.train import train as run_training
 
     cfg = load_config(config, [*(overrides or []), f"seed={seed}"])
     run = run_training(cfg, out_dir, data_dir, _device(device), progress=not quiet)
@@ -277,8 +304,9 @@ def predict_command(
     Each prediction has the raw `target` and, beside it, `placed_target`: the nearest pose a
     block can occupy (on the table or on a block, overlapping nothing).
     """
-    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
-    from blockmover.predict import readout_choice
+    with heavy_imports():
+        from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+        from blockmover.predict import readout_choice
 
     _check_dataset(dataset)
     readout_choice(readout)  # a typo fails before anything is loaded
@@ -293,8 +321,9 @@ def predict_command(
         return
     if instruction is None:
         raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
-    from blockmover.api import BlockMover
-    from blockmover.worlds import read_labeled_world
+    with heavy_imports():
+        from blockmover.api import BlockMover
+        from blockmover.worlds import read_labeled_world
 
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks, labels = read_labeled_world(world, scene, state)
@@ -364,8 +393,9 @@ def evaluate(
     (placed_target_mean, placed_target_median) and how often raw and placed targets can be
     occupied (target_occupiable, placed_target_occupiable) follow them.
     """
-    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
-    from blockmover.predict import readout_choice
+    with heavy_imports():
+        from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+        from blockmover.predict import readout_choice
 
     _check_dataset(dataset)
     if bootstrap is not None and bootstrap < 1:
@@ -452,9 +482,10 @@ def probe(
     The shipped probes are built from train and dev worlds only (`python -m blockmover.probes`
     rebuilds them); prints a table per split, then one JSON line.
     """
-    from blockmover.api import BlockMover
-    from blockmover.evaluate import load_runs
-    from blockmover.probes import PARAPHRASED_FILE, SHIPPED, read_probes, score_probes
+    with heavy_imports():
+        from blockmover.api import BlockMover
+        from blockmover.evaluate import load_runs
+        from blockmover.probes import PARAPHRASED_FILE, SHIPPED, read_probes, score_probes
 
     if file is not None and paraphrased:
         raise InputError("give --file or --paraphrased, not both")
@@ -555,7 +586,8 @@ def reproduce_command(
     `--configs best` trains our `best` config (docs/best.md) and
     adds its rows to both tables: its seeds, and on test its 8-ensemble.
     """
-    from blockmover.experiments.runner import reproduce
+    with heavy_imports():
+        from blockmover.experiments.runner import reproduce
 
     chosen = [c.strip() for c in configs.split(",") if c.strip()] if configs else None
     report = reproduce(
@@ -621,7 +653,8 @@ def sweep_command(
     best trial's config: `blockmover train --config OUT/best-trial.yaml`.
     The test split is never read.
     """
-    from blockmover.experiments.sweep import sweep
+    with heavy_imports():
+        from blockmover.experiments.sweep import sweep
 
     report = sweep(
         space,
@@ -696,7 +729,8 @@ def kfold_command(
     reused and unfinished ones resume. Then `blockmover compare RUNS/A RUNS/B
     --folds K` judges two arms.
     """
-    from blockmover.experiments.kfold import kfold, seeds_of
+    with heavy_imports():
+        from blockmover.experiments.kfold import kfold, seeds_of
 
     report = kfold(
         runs_dir,
@@ -758,8 +792,9 @@ def compare_command(
     instruction scored by the fold run that never saw its scene), or on a
     probe file (--probes; intervals over start states and scenes).
     """
-    from blockmover.experiments import compare
-    from blockmover.experiments.kfold import seeds_of
+    with heavy_imports():
+        from blockmover.experiments import compare
+        from blockmover.experiments.kfold import seeds_of
 
     chosen = seeds_of(seeds)
     if curves:
@@ -817,7 +852,8 @@ def render(
     device: Device = None,
 ) -> None:
     """Draw the paper's Figure 3 for examples (before / after, source circled, target crossed)."""
-    from blockmover import viz
+    with heavy_imports():
+        from blockmover import viz
 
     _check_dataset(dataset)
     if curves:
@@ -830,7 +866,8 @@ def render(
             raise InputError(f"{run_dirs[0]} has no metrics.jsonl yet; train it first")
         err.print(f"wrote {escape(str(viz.render_curves(output, rows)))}")
         return
-    from blockmover.evaluate import evaluate_members, load_runs
+    with heavy_imports():
+        from blockmover.evaluate import evaluate_members, load_runs
 
     members = load_runs(run_dirs or [], _device(device))
     if world is not None:
@@ -889,12 +926,14 @@ def serve(
 
     --readout sets the read-out the page starts with; the page can switch it per prediction.
     """
-    from blockmover.predict import readout_choice
+    with heavy_imports():
+        from blockmover.predict import readout_choice
 
     readout_choice(readout)
-    from blockmover.api import BlockMover, DictPredictor
-    from blockmover.evaluate import load_runs
-    from blockmover.serve import allowed_hosts, run, scene_examples_for_page
+    with heavy_imports():
+        from blockmover.api import BlockMover, DictPredictor
+        from blockmover.evaluate import load_runs
+        from blockmover.serve import allowed_hosts, run, scene_examples_for_page
 
     if not 1 <= port <= 65535:
         raise InputError(f"--port takes a TCP port, 1 to 65535, not {port}")
