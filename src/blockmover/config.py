@@ -10,6 +10,10 @@ configs hold the plain strings (`attention: last-hidden`), the loader turns them
 refuses any other value when the config loads, naming the valid ones. Each registry (attention
 modules, model families, losses, selection scores) is a dict keyed by its enum, so adding a
 variant is one member here plus one registry entry.
+
+OmegaConf (with PyYAML, about 0.1 s to import) is imported only where a YAML file, a `--set`
+override or a merge needs it: a config read back from a run folder or a weights file, whose
+values already have their fields' types, becomes a `Config` without it (`config_from_dict`).
 """
 
 from __future__ import annotations
@@ -20,10 +24,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from importlib import resources
 from pathlib import Path
-from typing import Any, TypeVar, get_type_hints
-
-from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
 from blockmover.constants import BOARD_HALF_EXTENT
 from blockmover.errors import ConfigError
@@ -60,6 +61,7 @@ __all__ = [
 ]
 
 C = TypeVar("C", bound="Choice")
+D = TypeVar("D")
 
 
 class Choice(str, Enum):
@@ -475,6 +477,9 @@ def _parse_choices(values: Any, where: str, prefix: str = "") -> Any:
 
 
 def _merge(base: Any, other: Any, where: str) -> Any:
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
     if not isinstance(other, dict):
         other = OmegaConf.to_container(other) if OmegaConf.is_config(other) else other
     other = _parse_choices(other, where)
@@ -490,6 +495,8 @@ def _merge(base: Any, other: Any, where: str) -> Any:
 
 def load_config(name_or_path: str = "full", overrides: list[str] | None = None) -> Config:
     """Build a config from a shipped name or a YAML path, then apply `key=value` overrides."""
+    from omegaconf import DictConfig, OmegaConf
+
     shipped = shipped_configs()
     if name_or_path in shipped:
         path = shipped[name_or_path]
@@ -531,6 +538,9 @@ def load_config(name_or_path: str = "full", overrides: list[str] | None = None) 
 
 
 def _to_object(cfg: Any, where: str) -> Config:
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
     try:
         return OmegaConf.to_object(cfg)  # type: ignore[return-value]
     except OmegaConfBaseException as err:  # e.g. an interpolation that cannot be resolved
@@ -584,12 +594,57 @@ def config_from_dict(values: Any, where: str = "saved config") -> Config:
             f"{where}: {key} holds '${{' (an OmegaConf interpolation); a saved config holds "
             "plain values only"
         )
-    cfg = _to_object(_merge(OmegaConf.structured(Config), values, where), where)
+    cfg = _exact_config(Config, _parse_choices(values, where))
+    if cfg is None:  # some value needs OmegaConf's conversion (1 -> 1.0), or is refused by it
+        from omegaconf import OmegaConf
+
+        cfg = _to_object(_merge(OmegaConf.structured(Config), values, where), where)
     return check_ranges(cfg, where)
+
+
+def _exact_config(kind: type[D], values: Any) -> D | None:
+    """The dataclass `kind` built from `values` when every key is one of its fields and every
+    value already has its field's type exactly (what `config_to_dict` writes, choices parsed to
+    their members); missing keys take their defaults, as in OmegaConf's merge. None for anything
+    else: OmegaConf then converts it or refuses it, with its own messages."""
+    if not isinstance(values, dict):
+        return None
+    hints = _field_types(kind)
+    if not set(values) <= set(hints):
+        return None
+    settings: dict[str, Any] = {}
+    for key, value in values.items():
+        wanted = hints[key]
+        if dataclasses.is_dataclass(wanted):
+            value = _exact_config(wanted, value)  # type: ignore[arg-type]
+            if value is None:
+                return None
+        elif get_origin(wanted) is list:
+            (item,) = get_args(wanted)
+            if type(value) is not list or any(type(v) is not item for v in value):
+                return None
+            value = list(value)
+        elif type(value) is not wanted:  # bool is not int, a Choice member is not str
+            return None
+        settings[key] = value
+    return kind(**settings)
+
+
+_FIELD_TYPES: dict[type, dict[str, Any]] = {}
+
+
+def _field_types(kind: type) -> dict[str, Any]:
+    """Field name -> its resolved type, for the dataclass `kind` (cached)."""
+    if kind not in _FIELD_TYPES:
+        hints = get_type_hints(kind)
+        _FIELD_TYPES[kind] = {f.name: hints[f.name] for f in dataclasses.fields(kind)}
+    return _FIELD_TYPES[kind]
 
 
 def config_yaml(cfg: Config) -> str:
     """The text of a run folder's `config.yaml`: the plain dict, choices as their strings."""
+    from omegaconf import OmegaConf
+
     return OmegaConf.to_yaml(OmegaConf.create(config_to_dict(cfg)))
 
 

@@ -1,0 +1,89 @@
+"""What keeps a command's start-up short: the modules it leaves unimported, the garbage
+collector paused only around the heavy imports, configs read back without OmegaConf."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from blockmover.config import (
+    Config,
+    ConfigError,
+    _merge,
+    _to_object,
+    config_from_dict,
+    config_to_dict,
+    load_config,
+    shipped_configs,
+)
+
+
+def _fresh(code: str) -> subprocess.CompletedProcess:
+    """`code` in a new interpreter (this one has imported everything already)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+
+
+def test_config_module_leaves_omegaconf_unimported():
+    result = _fresh(
+        "import sys, blockmover.config, blockmover.cli\n"
+        "assert 'omegaconf' not in sys.modules and 'yaml' not in sys.modules"
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def test_loading_the_shipped_weights_needs_no_omegaconf():
+    result = _fresh(
+        "import sys, blockmover\n"
+        "model = blockmover.load()\n"
+        "model.predict([[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.0]], 'move the left block')\n"
+        "assert 'omegaconf' not in sys.modules, 'omegaconf imported'"
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def _through_omegaconf(values: dict) -> Config:
+    """What config_from_dict returned before it built exact values itself."""
+    from omegaconf import OmegaConf
+
+    return _to_object(_merge(OmegaConf.structured(Config), values, "x"), "x")
+
+
+@pytest.mark.parametrize("name", sorted(shipped_configs()))
+def test_a_saved_config_reads_back_as_omegaconf_read_it(name):
+    cfg = load_config(name, ["seed=3"])
+    values = json.loads(json.dumps(config_to_dict(cfg)))  # as a run folder holds it
+    back = config_from_dict(values)
+    assert back == cfg == _through_omegaconf(values)
+    assert type(back.model.attention) is type(cfg.model.attention)  # a member, not a str
+
+
+def test_values_that_need_converting_still_go_through_omegaconf():
+    values = config_to_dict(load_config("full"))
+    values["train"]["lr"] = 1  # an int for a float
+    values["seed"] = "7"  # a string of digits for an int
+    del values["loss"]  # a missing section takes its defaults
+    cfg = config_from_dict(values)
+    assert cfg == _through_omegaconf(values)
+    assert cfg.train.lr == 1.0 and type(cfg.train.lr) is float and cfg.seed == 7
+    assert cfg.loss == Config().loss
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda v: v["train"].update(epochs="many"), "train.epochs"),
+        (lambda v: v["train"].update(unknown=1), "unknown"),
+        (lambda v: v["model"].update(attention="cnnn"), "use one of cnn, last-hidden, dual"),
+        (lambda v: v["model"].update(cnn_kernel_sizes=[]), "model.cnn_kernel_sizes is empty"),
+        (lambda v: v["train"].update(epochs=0), "train.epochs cannot be 0"),
+        (lambda v: v.update(model=3), "model"),
+    ],
+)
+def test_bad_saved_values_are_refused_as_before(change, message):
+    values = config_to_dict(load_config("full"))
+    change(values)
+    with pytest.raises(ConfigError, match=message):
+        config_from_dict(values, where="the file")
