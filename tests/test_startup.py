@@ -3,12 +3,14 @@ collector paused only around the heavy imports, configs read back without OmegaC
 
 from __future__ import annotations
 
+import gc
 import json
 import subprocess
 import sys
 
 import pytest
 
+from blockmover.cli import app, heavy_imports
 from blockmover.config import (
     Config,
     ConfigError,
@@ -87,3 +89,62 @@ def test_bad_saved_values_are_refused_as_before(change, message):
     change(values)
     with pytest.raises(ConfigError, match=message):
         config_from_dict(values, where="the file")
+
+
+def test_heavy_imports_pause_the_collector_then_freeze_and_restore_it():
+    assert gc.isenabled()
+    gc.unfreeze()
+    try:
+        with heavy_imports():
+            assert not gc.isenabled()
+            made = [[]]  # an object alive when the block ends
+        assert gc.isenabled()
+        assert gc.get_freeze_count() > 0
+        # frozen: in the permanent generation, which no collection (nor get_objects) visits
+        assert not any(o is made for o in gc.get_objects())
+    finally:
+        gc.unfreeze()
+
+
+def test_heavy_imports_leave_a_collector_the_caller_turned_off_off():
+    gc.disable()
+    try:
+        with heavy_imports():
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+        gc.unfreeze()
+
+
+def test_heavy_imports_turn_the_collector_back_on_after_a_failed_import():
+    with pytest.raises(ImportError), heavy_imports():
+        import blockmover_no_such_module  # type: ignore[import-not-found]  # noqa: F401
+    assert gc.isenabled()
+
+
+def test_the_collector_is_on_during_and_after_a_command(tmp_path, monkeypatch):
+    """predict imports torch under heavy_imports; the prediction itself runs collected."""
+    from typer.testing import CliRunner
+
+    import blockmover.api
+
+    seen = []
+    original = blockmover.api.BlockMover.predict_many
+
+    def predict_many(self, *args, **kwargs):
+        seen.append(gc.isenabled())
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(blockmover.api.BlockMover, "predict_many", predict_many)
+    world = tmp_path / "world.json"
+    world.write_text(json.dumps([[-0.3, 0.0762, 0.4], [0.25, 0.0762, 0.4]]))
+    try:
+        result = CliRunner().invoke(
+            app, ["predict", "--world", str(world), "--instruction", "move the left block"]
+        )
+        assert result.exit_code == 0, result.output
+        assert json.loads(result.stdout)["source"] in (0, 1)
+        assert seen == [True] and gc.isenabled()
+    finally:
+        gc.unfreeze()
