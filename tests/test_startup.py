@@ -28,10 +28,11 @@ def _fresh(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
 
 
-def test_config_module_leaves_omegaconf_unimported():
+def test_config_and_cli_modules_leave_omegaconf_and_rich_unimported():
     result = _fresh(
         "import sys, blockmover.config, blockmover.cli\n"
-        "assert 'omegaconf' not in sys.modules and 'yaml' not in sys.modules"
+        "late = {'omegaconf', 'yaml', 'rich', 'torch'} & set(sys.modules)\n"
+        "assert not late, late"
     )
     assert result.returncode == 0, result.stderr
 

@@ -18,12 +18,9 @@ import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.markup import escape
-from rich.table import Table
 
 import blockmover
 from blockmover.config import choices_help
@@ -32,6 +29,36 @@ from blockmover.errors import BlockmoverError, DataError, InputError, Interrupte
 from blockmover.experiments.paper import published
 from blockmover.files import STDOUT, is_stdout
 
+if TYPE_CHECKING:
+    from rich.console import Console
+
+
+class _Screen:
+    """Standard output or standard error as a rich Console, made on its first use: rich's
+    import (about 30 ms) stays out of the commands that print nothing through it, such as
+    `predict --world`. The Console is made as it was at import: `Console()` or
+    `Console(stderr=True)`."""
+
+    def __init__(self, stderr: bool = False) -> None:
+        self.stderr = stderr
+
+    @functools.cached_property
+    def console(self) -> Console:
+        from rich.console import Console
+
+        return Console(stderr=self.stderr)
+
+    def print(self, *objects: object, **options: Any) -> None:
+        self.console.print(*objects, **options)
+
+
+def escape(markup: str) -> str:
+    """`rich.markup.escape`: the user's text (paths, values) is never read as markup."""
+    from rich.markup import escape as rich_escape
+
+    return rich_escape(markup)
+
+
 app = typer.Typer(
     help="Understand spatial block-moving instructions: which block to move, and where "
     "(Tan & Bansal, AAAI 2018, on the Bisk et al. 2016 blank blocks data).",
@@ -39,8 +66,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-out = Console()
-err = Console(stderr=True)
+out = _Screen()
+err = _Screen(stderr=True)
 
 DataDir = Annotated[
     Path | None,
@@ -205,6 +232,8 @@ def main(
 @_user_errors
 def configs() -> None:
     """List the shipped configs (give a name, or a YAML path, to `train --config`)."""
+    from rich.table import Table
+
     from blockmover.config import shipped_configs
 
     table = Table("name", "what differs from the paper's full model")
@@ -420,6 +449,8 @@ def evaluate(
         f"{escape(split)} split{'' if dataset == 'blank' else ' of the labeled data'}, "
         f"{len(result.examples)} instructions (distances in block lengths)"
     )
+    from rich.table import Table
+
     table = Table("", *(c.replace("_", " ") for c in METRIC_COLUMNS), title=title)
     table.add_row(label, *_cells(m))
     name = members[0].config.name + ("-ensemble" if len(members) > 1 else "")
@@ -498,6 +529,8 @@ def probe(
     scores = {}
     for split in sorted({p.split for p in probes}):
         scores[split] = score_probes([p for p in probes if p.split == split], mover.predict_many)
+    from rich.table import Table
+
     table = Table(
         "split", "probes", "source acc", "target mean", title=f"probe set {escape(path.name)}"
     )
@@ -599,7 +632,7 @@ def reproduce_command(
         configs=chosen,
         device=_device(device),
         overrides=overrides or [],
-        console=err,
+        console=err.console,
         cpus_per_run=cpus_per_run,
         address=address,
     )
@@ -666,7 +699,7 @@ def sweep_command(
         data_dir=data_dir,
         device=_device(device),
         max_epochs=max_epochs,
-        console=err,
+        console=err.console,
     )
     best = report.best
     if best is not None:
@@ -742,7 +775,7 @@ def kfold_command(
         overrides=overrides or [],
         data_dir=data_dir,
         device=_device(device),
-        console=err,
+        console=err.console,
     )
     err.print(
         f"{len(report.trained)} trained, {len(report.reused)} already done, "
