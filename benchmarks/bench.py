@@ -12,7 +12,13 @@ a whole `blockmover predict --world docs/world.json --instruction ...` process w
 The floor (issue 14) is the FLOPs of the real, unpadded tokens divided by the rate this machine
 sustains on an LSTM-shaped fp32 product (32x512 @ 512x1024 `torch.mm`), measured in the same run
 at the thread count in use; a `train.precision=bf16` run's training floor is at the bf16 rate of
-the same product (`machine.gemm_gflops_bf16`). FLOPs are `torch.utils.flop_counter.FlopCounterMode`'s count plus
+the same product (`machine.gemm_gflops_bf16`). The rate is read several times spread over the
+run (before the training, between the timed parts, at the end: `machine.gemm_readings_at`), each
+reading kept (`machine.gemm_gflops_readings`, `machine.gemm_gflops_bf16_readings`) and the
+floors taken at their median, so that one reading during a slow moment of a shared machine does
+not move every floor ratio. `machine.model_name`, `machine.flags` (the CPU's vector and matrix
+extensions the kernels can use, from /proc/cpuinfo) and `machine.cpu_capability` (the kernel
+set torch dispatches to) say what the numbers were measured on. FLOPs are `torch.utils.flop_counter.FlopCounterMode`'s count plus
 the LSTM's, computed from its shapes: FlopCounterMode has no formula for the oneDNN RNN op and
 counts nothing for `nn.LSTM` on the CPU. Every op of these models is per instruction, so one
 instruction of each (length, blocks) shape is counted and multiplied by how many share it.
@@ -28,6 +34,7 @@ import argparse
 import contextlib
 import functools
 import json
+import platform
 import statistics
 import subprocess
 import sys
@@ -56,6 +63,29 @@ from blockmover.predict import TrainedModel, predict
 from blockmover.train import train
 
 GEMM_SHAPE = (32, 512, 1024)  # m, k, n: a batch of 32 through an LSTM-sized weight
+# CPU flags of the vector and matrix units torch's and oneDNN's kernels dispatch on (x86, then
+# Arm); `machine.flags` lists those the machine has, in this order.
+KERNEL_FLAGS = (
+    "sse4_2",
+    "avx",
+    "avx2",
+    "fma",
+    "f16c",
+    "avx_vnni",
+    "avx512f",
+    "avx512bw",
+    "avx512vl",
+    "avx512_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+    "amx_bf16",
+    "amx_int8",
+    "asimd",
+    "sve",
+    "sve2",
+    "bf16",
+)
 
 
 def gemm_gflops(
@@ -79,6 +109,70 @@ def gemm_gflops(
             torch.mm(a, b, out=out)
         rates.append(flops * per_loop / (time.perf_counter() - began) / 1e9)
     return statistics.median(rates)
+
+
+def machine_info(cpuinfo: str | None = None) -> dict:
+    """The CPU's model name, the `KERNEL_FLAGS` it has, and torch's CPU capability (the kernel
+    set it dispatches to, e.g. AVX2 or AVX512). `cpuinfo` is the text of /proc/cpuinfo (read
+    when None); without one (macOS, Windows) the name is platform.processor()'s."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    name, flags = "", set[str]()
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip().lower()
+        if key == "model name" and not name:
+            name = value.strip()
+        elif key in ("flags", "features") and not flags:  # x86 says flags, Arm features
+            flags = set(value.split())
+    capability = getattr(torch.backends.cpu, "get_cpu_capability", lambda: "unknown")()
+    return {
+        "model_name": name or platform.processor() or platform.machine() or "unknown",
+        "flags": [flag for flag in KERNEL_FLAGS if flag in flags],
+        "cpu_capability": capability,
+    }
+
+
+class GemmReadings:
+    """The fp32 and bf16 GEMM rates read at several points of one bench run; the floors use
+    the median of each, so one reading in a slow moment does not move them all."""
+
+    def __init__(self, threads: int, read: Callable[..., float] | None = None) -> None:
+        self.threads = threads
+        self.read = read or gemm_gflops
+        self.at: list[str] = []
+        self.fp32: list[float] = []
+        self.bf16: list[float] = []
+
+    def take(self, at: str) -> None:
+        """One reading of both rates, named by where in the run it was taken, at the run's
+        thread count (a timed part may have changed it)."""
+        if torch.get_num_threads() != self.threads:
+            torch.set_num_threads(self.threads)
+        self.at.append(at)
+        self.fp32.append(round(self.read(), 1))
+        self.bf16.append(round(self.read(dtype=torch.bfloat16), 1))
+
+    @property
+    def gflops(self) -> float:
+        return round(statistics.median(self.fp32), 1)
+
+    @property
+    def gflops_bf16(self) -> float:
+        return round(statistics.median(self.bf16), 1)
+
+    def report(self) -> dict:
+        """The medians under the keys the floors have always used, then every reading."""
+        return {
+            "gemm_gflops": self.gflops,
+            "gemm_gflops_bf16": self.gflops_bf16,
+            "gemm_gflops_readings": self.fp32,
+            "gemm_gflops_bf16_readings": self.bf16,
+            "gemm_readings_at": self.at,
+        }
 
 
 def lstm_flops(lstm: nn.LSTM, tokens: int, backward: bool) -> int:
@@ -393,18 +487,18 @@ def main(argv: list[str] | None = None) -> dict:
     if threads > 0:  # what `train` will run at: the rate is measured there
         torch.set_num_threads(threads)
     report: dict = {"torch": torch.__version__, "threads": torch.get_num_threads()}
-    gflops = round(gemm_gflops(), 1)
-    bf16_gflops = round(gemm_gflops(dtype=torch.bfloat16), 1)
-    report["machine"] = {"gemm_gflops": gflops, "gemm_gflops_bf16": bf16_gflops}
+    report["machine"] = machine_info()  # its GEMM rates are added at the end
+    rates = GemmReadings(report["threads"])
+    rates.take("start")
+    training_work = None
     if not args.skip_training:
         report["training"] = time_training(args.config, args.epochs, args.overrides)
+        rates.take("after training")
         cfg = load_config(args.config, [*args.overrides, f"train.epochs={args.epochs}"])
-        seconds = report["training"]["seconds_per_epoch_median"]
         # A bf16 run's floor is at the bf16 rate (an older checkout has no train.precision).
         precision = str(getattr(cfg.train, "precision", "fp32"))
         report["training"]["precision"] = precision
-        rate = bf16_gflops if precision == "bf16" else gflops
-        report["training"].update(floor(training_flops(cfg), seconds, rate))
+        training_work = training_flops(cfg)
     if args.run:
         members = load_runs([args.run])
     else:
@@ -415,8 +509,7 @@ def main(argv: list[str] | None = None) -> dict:
     test = load_split("test")  # loaded and batched once for every timing below
     test_batch = make_batch(test, members[0].vocab)
     report["inference"] = time_inference(members, test, test_batch)
-    seconds = report["inference"]["batched_seconds_for_test_split"]
-    report["inference"].update(floor(inference_flops(members, test_batch), seconds, gflops))
+    inference_work = inference_flops(members, test_batch)
     try:
         report["shipped"] = time_shipped(test)
     except BlockmoverError as err:  # an older checkout may ship no weights
@@ -428,8 +521,18 @@ def main(argv: list[str] | None = None) -> dict:
         RuntimeError,
     ) as err:  # starlette's test client raises RuntimeError without httpx
         report["serve"] = f"skipped (install the test extras for it): {err}"
+    rates.take("after inference")
     report["startup"] = time_startup(args.config, args.overrides, args.repeats)
     report["cli"] = time_cli(args.repeats)
+    rates.take("end")
+    report["machine"].update(rates.report())
+    if training_work is not None:  # the floors at the medians of the readings
+        seconds = report["training"]["seconds_per_epoch_median"]
+        bf16 = report["training"]["precision"] == "bf16"
+        rate = rates.gflops_bf16 if bf16 else rates.gflops
+        report["training"].update(floor(training_work, seconds, rate))
+    seconds = report["inference"]["batched_seconds_for_test_split"]
+    report["inference"].update(floor(inference_work, seconds, rates.gflops))
     print(json.dumps(report, indent=2))
     return report
 

@@ -6,6 +6,7 @@ No timing is asserted here: speed lives in the benchmark's output.
 from __future__ import annotations
 
 import importlib.util
+import statistics
 import sys
 
 import pytest
@@ -100,13 +101,76 @@ def test_split_flops_counts_each_instruction_at_its_own_length():
     assert one_by_one < padded  # the padded batch runs more
 
 
+XEON = """processor\t: 0
+vendor_id\t: GenuineIntel
+model name\t: Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz
+flags\t\t: fpu sse4_2 avx avx2 fma avx512f avx512bw avx512_bf16 amx_tile amx_bf16 ht
+processor\t: 1
+model name\t: ignored: the first processor names the machine
+flags\t\t: fpu
+"""
+ARM = """processor\t: 0
+BogoMIPS\t: 50.00
+Features\t: fp asimd evtstrm sve bf16 cpuid
+"""
+
+
+def test_machine_info_names_the_cpu_and_the_kernel_flags_it_has():
+    info = bench.machine_info(XEON)
+    assert info["model_name"] == "Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz"
+    # in KERNEL_FLAGS' order, only the ones kernels use, from the first processor
+    assert info["flags"] == [
+        "sse4_2",
+        "avx",
+        "avx2",
+        "fma",
+        "avx512f",
+        "avx512bw",
+        "avx512_bf16",
+        "amx_tile",
+        "amx_bf16",
+    ]
+    assert info["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    arm = bench.machine_info(ARM)
+    assert arm["flags"] == ["asimd", "sve", "bf16"] and arm["model_name"]  # platform's name
+    here = bench.machine_info()  # this machine's /proc/cpuinfo, or none
+    assert set(here) == {"model_name", "flags", "cpu_capability"} and here["model_name"]
+
+
+def test_gemm_readings_keep_every_reading_and_give_the_floors_their_median():
+    values = iter([100.0, 10.0, 80.0, 8.0, 300.0, 30.0])  # fp32, bf16, fp32, bf16, ...
+    torch_threads = torch.get_num_threads()
+    rates = bench.GemmReadings(torch_threads, read=lambda **kwargs: next(values))
+    for at in ("start", "after training", "end"):
+        rates.take(at)
+    assert rates.report() == {
+        "gemm_gflops": 100.0,
+        "gemm_gflops_bf16": 10.0,
+        "gemm_gflops_readings": [100.0, 80.0, 300.0],
+        "gemm_gflops_bf16_readings": [10.0, 8.0, 30.0],
+        "gemm_readings_at": ["start", "after training", "end"],
+    }
+    assert bench.floor(int(200e9), 4.0, rates.gflops)["floor_seconds"] == 2.0
+
+
+def test_a_gemm_reading_is_taken_at_the_runs_thread_count():
+    threads = torch.get_num_threads()
+    seen = []
+    rates = bench.GemmReadings(1, read=lambda **kwargs: seen.append(torch.get_num_threads()) or 1.0)
+    try:
+        rates.take("start")
+    finally:
+        torch.set_num_threads(threads)
+    assert seen == [1, 1]
+
+
 @pytest.mark.slow
 def test_bench_json_has_the_keys_of_issue_14(data_dir, monkeypatch, capsys):
     monkeypatch.setenv("BLOCKMOVER_DATA", str(data_dir))
     sets = [arg for kv in [*TINY, "train.threads=1"] for arg in ("--set", kv)]
     report = bench.main(["--epochs", "1", "--repeats", "1", *sets])
     keys = {
-        "machine": ["gemm_gflops"],
+        "machine": ["gemm_gflops", "gemm_gflops_bf16"],
         "training": ["seconds_per_epoch_median", "gflop", "floor_seconds", "floor_ratio"],
         "inference": [
             "batched_seconds_for_test_split",
@@ -124,6 +188,12 @@ def test_bench_json_has_the_keys_of_issue_14(data_dir, monkeypatch, capsys):
         for name in names:
             assert report[section][name] > 0, (section, name)
     assert report["threads"] == 1
+    machine = report["machine"]
+    assert len(machine["gemm_gflops_readings"]) == len(machine["gemm_readings_at"]) >= 3
+    assert machine["gemm_gflops"] == pytest.approx(
+        statistics.median(machine["gemm_gflops_readings"]), abs=0.05
+    )
+    assert machine["model_name"] and isinstance(machine["flags"], list)
     ratio = report["training"]["seconds_per_epoch_median"] / report["training"]["floor_seconds"]
     assert report["training"]["floor_ratio"] == pytest.approx(ratio, rel=0.01)
     assert report["startup"]["seconds_to_first_epoch"] > report["startup"]["import_torch_seconds"]
