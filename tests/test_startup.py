@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from blockmover.cli import app, heavy_imports
 from blockmover.config import (
@@ -149,3 +150,39 @@ def test_the_collector_is_on_during_and_after_a_command(tmp_path, monkeypatch):
         assert seen == [True] and gc.isenabled()
     finally:
         gc.unfreeze()
+
+
+def test_loading_a_run_draws_no_random_numbers_and_loads_every_tensor_exactly():
+    """The model is the shape skeleton given real memory and filled by load_state_dict: no
+    second build, so no initialisation drawn from torch's global generator."""
+    from safetensors.torch import load_file
+
+    from blockmover.checkpoint import BEST
+    from blockmover.predict import load_run, shipped_run
+
+    before = torch.get_rng_state()
+    member = load_run(shipped_run())
+    assert torch.equal(torch.get_rng_state(), before)
+    stored = load_file(str(shipped_run() / BEST))
+    state = member.model.state_dict()
+    assert set(state) == set(stored)
+    assert all(torch.equal(state[k], stored[k]) for k in stored)
+    assert all(p.device.type == "cpu" and p.requires_grad for p in member.model.parameters())
+    assert not member.model.training
+
+
+def test_a_tensor_the_weights_do_not_hold_gets_a_freshly_built_model(monkeypatch):
+    """A non-persistent buffer is not in the state dict: loading would leave it unset, so such
+    a model is built (and initialised) as before."""
+    import blockmover.predict
+
+    real_build = blockmover.predict.build_model
+
+    def build_with_a_constant(*args, **kwargs):
+        model = real_build(*args, **kwargs)
+        model.register_buffer("constant", torch.arange(3.0), persistent=False)
+        return model
+
+    monkeypatch.setattr(blockmover.predict, "build_model", build_with_a_constant)
+    member = blockmover.predict.load_run(blockmover.predict.shipped_run())
+    assert torch.equal(member.model.constant, torch.arange(3.0))

@@ -17,10 +17,11 @@ their elementwise median (`combine="median"`); `blockmover reproduce` picks betw
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -95,7 +96,7 @@ def load_run(
     expected = {k: tuple(v.shape) for k, v in skeleton.state_dict().items()}
     _check_shapes(path, expected, shapes)
     state, _ = load_weights(path)
-    model = build_model(cfg.model, len(vocab))
+    model = _allocated(skeleton, lambda: build_model(cfg.model, len(vocab)))
     try:
         model.load_state_dict(state)
     except RuntimeError as err:  # dtypes, or anything the shape check let through
@@ -103,6 +104,22 @@ def load_run(
     model.to(device)
     model.eval()
     return TrainedModel(run_dir, cfg, vocab, model, epoch)
+
+
+def _allocated(skeleton: ModelFamily, build: Callable[[], ModelFamily]) -> ModelFamily:
+    """The skeleton with real, uninitialised tensors, for load_state_dict to fill; `build()`,
+    a freshly initialised model, if the skeleton holds a tensor its state dict does not (a
+    non-persistent buffer, which loading would leave unset).
+
+    Building the model again would draw its random initialisation (about 50 ms, and numbers
+    from torch's global generator) only for loading to overwrite all of it. torch.empty, not
+    Module.to_empty: empty_like of a meta tensor runs torch._refs, which imports sympy (0.5 s)."""
+    module = cast(nn.Module, skeleton)
+    tensors = {name for name, _ in module.named_parameters()}
+    tensors |= {name for name, _ in module.named_buffers()}
+    if not tensors <= set(module.state_dict()):
+        return build()
+    return cast(ModelFamily, module._apply(lambda t: torch.empty(t.shape, dtype=t.dtype)))
 
 
 class _ShapesOnly(TorchFunctionMode):
