@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import gc
 import json
 import os
 import signal
@@ -17,12 +18,9 @@ import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.markup import escape
-from rich.table import Table
 
 import blockmover
 from blockmover.config import choices_help
@@ -31,6 +29,36 @@ from blockmover.errors import BlockmoverError, DataError, InputError, Interrupte
 from blockmover.experiments.paper import published
 from blockmover.files import STDOUT, is_stdout
 
+if TYPE_CHECKING:
+    from rich.console import Console
+
+
+class _Screen:
+    """Standard output or standard error as a rich Console, made on its first use: rich's
+    import (about 30 ms) stays out of the commands that print nothing through it, such as
+    `predict --world`. The Console is made as it was at import: `Console()` or
+    `Console(stderr=True)`."""
+
+    def __init__(self, stderr: bool = False) -> None:
+        self.stderr = stderr
+
+    @functools.cached_property
+    def console(self) -> Console:
+        from rich.console import Console
+
+        return Console(stderr=self.stderr)
+
+    def print(self, *objects: object, **options: Any) -> None:
+        self.console.print(*objects, **options)
+
+
+def escape(markup: str) -> str:
+    """`rich.markup.escape`: the user's text (paths, values) is never read as markup."""
+    from rich.markup import escape as rich_escape
+
+    return rich_escape(markup)
+
+
 app = typer.Typer(
     help="Understand spatial block-moving instructions: which block to move, and where "
     "(Tan & Bansal, AAAI 2018, on the Bisk et al. 2016 blank blocks data).",
@@ -38,8 +66,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-out = Console()
-err = Console(stderr=True)
+out = _Screen()
+err = _Screen(stderr=True)
 
 DataDir = Annotated[
     Path | None,
@@ -142,6 +170,29 @@ def _quiet_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
 
 
+@contextlib.contextmanager
+def heavy_imports() -> Iterator[None]:
+    """For a command's imports of torch and the modules built on it: Python's cyclic garbage
+    collector is off during the block; after it, everything alive is frozen (`gc.freeze`) and
+    the collector is back on as it was (on, unless the caller had turned it off).
+
+    Importing torch makes about 150,000 objects the collector tracks, and the collections their
+    making triggers traverse them again and again; at exit the interpreter's last collections
+    traverse them once more. Together that was 0.4-0.7 s of a 2.4 s `blockmover predict`.
+    Frozen objects (modules, classes, functions: alive until the process ends anyway) sit in a
+    permanent generation that no later collection, nor the one at exit, traverses. The
+    collector runs as before during the command itself: training and serving collect as they
+    always did."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+        gc.freeze()
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def _device(device: str | None) -> str:
     import torch
 
@@ -158,7 +209,8 @@ def _device(device: str | None) -> str:
 
 def _version(value: bool) -> None:
     if value:
-        import torch
+        with heavy_imports():
+            import torch
 
         typer.echo(f"blockmover {blockmover.__version__} (torch {torch.__version__})")
         raise typer.Exit()
@@ -180,6 +232,8 @@ def main(
 @_user_errors
 def configs() -> None:
     """List the shipped configs (give a name, or a YAML path, to `train --config`)."""
+    from rich.table import Table
+
     from blockmover.config import shipped_configs
 
     table = Table("name", "what differs from the paper's full model")
@@ -214,7 +268,9 @@ def train(
     Interrupted and run again with the same --out, it resumes from the last finished epoch.
     """
     from blockmover.config import load_config
-    from blockmover.train import train as run_training
+
+    with heavy_imports():
+        from blockmover.train import train as run_training
 
     cfg = load_config(config, [*(overrides or []), f"seed={seed}"])
     run = run_training(cfg, out_dir, data_dir, _device(device), progress=not quiet)
@@ -277,8 +333,9 @@ def predict_command(
     Each prediction has the raw `target` and, beside it, `placed_target`: the nearest pose a
     block can occupy (on the table or on a block, overlapping nothing).
     """
-    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
-    from blockmover.predict import readout_choice
+    with heavy_imports():
+        from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+        from blockmover.predict import readout_choice
 
     _check_dataset(dataset)
     readout_choice(readout)  # a typo fails before anything is loaded
@@ -293,8 +350,9 @@ def predict_command(
         return
     if instruction is None:
         raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
-    from blockmover.api import BlockMover
-    from blockmover.worlds import read_labeled_world
+    with heavy_imports():
+        from blockmover.api import BlockMover
+        from blockmover.worlds import read_labeled_world
 
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks, labels = read_labeled_world(world, scene, state)
@@ -364,8 +422,9 @@ def evaluate(
     (placed_target_mean, placed_target_median) and how often raw and placed targets can be
     occupied (target_occupiable, placed_target_occupiable) follow them.
     """
-    from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
-    from blockmover.predict import readout_choice
+    with heavy_imports():
+        from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
+        from blockmover.predict import readout_choice
 
     _check_dataset(dataset)
     if bootstrap is not None and bootstrap < 1:
@@ -390,6 +449,8 @@ def evaluate(
         f"{escape(split)} split{'' if dataset == 'blank' else ' of the labeled data'}, "
         f"{len(result.examples)} instructions (distances in block lengths)"
     )
+    from rich.table import Table
+
     table = Table("", *(c.replace("_", " ") for c in METRIC_COLUMNS), title=title)
     table.add_row(label, *_cells(m))
     name = members[0].config.name + ("-ensemble" if len(members) > 1 else "")
@@ -452,9 +513,10 @@ def probe(
     The shipped probes are built from train and dev worlds only (`python -m blockmover.probes`
     rebuilds them); prints a table per split, then one JSON line.
     """
-    from blockmover.api import BlockMover
-    from blockmover.evaluate import load_runs
-    from blockmover.probes import PARAPHRASED_FILE, SHIPPED, read_probes, score_probes
+    with heavy_imports():
+        from blockmover.api import BlockMover
+        from blockmover.evaluate import load_runs
+        from blockmover.probes import PARAPHRASED_FILE, SHIPPED, read_probes, score_probes
 
     if file is not None and paraphrased:
         raise InputError("give --file or --paraphrased, not both")
@@ -467,6 +529,8 @@ def probe(
     scores = {}
     for split in sorted({p.split for p in probes}):
         scores[split] = score_probes([p for p in probes if p.split == split], mover.predict_many)
+    from rich.table import Table
+
     table = Table(
         "split", "probes", "source acc", "target mean", title=f"probe set {escape(path.name)}"
     )
@@ -555,7 +619,8 @@ def reproduce_command(
     `--configs best` trains our `best` config (docs/best.md) and
     adds its rows to both tables: its seeds, and on test its 8-ensemble.
     """
-    from blockmover.experiments.runner import reproduce
+    with heavy_imports():
+        from blockmover.experiments.runner import reproduce
 
     chosen = [c.strip() for c in configs.split(",") if c.strip()] if configs else None
     report = reproduce(
@@ -567,7 +632,7 @@ def reproduce_command(
         configs=chosen,
         device=_device(device),
         overrides=overrides or [],
-        console=err,
+        console=err.console,
         cpus_per_run=cpus_per_run,
         address=address,
     )
@@ -621,7 +686,8 @@ def sweep_command(
     best trial's config: `blockmover train --config OUT/best-trial.yaml`.
     The test split is never read.
     """
-    from blockmover.experiments.sweep import sweep
+    with heavy_imports():
+        from blockmover.experiments.sweep import sweep
 
     report = sweep(
         space,
@@ -633,7 +699,7 @@ def sweep_command(
         data_dir=data_dir,
         device=_device(device),
         max_epochs=max_epochs,
-        console=err,
+        console=err.console,
     )
     best = report.best
     if best is not None:
@@ -696,7 +762,8 @@ def kfold_command(
     reused and unfinished ones resume. Then `blockmover compare RUNS/A RUNS/B
     --folds K` judges two arms.
     """
-    from blockmover.experiments.kfold import kfold, seeds_of
+    with heavy_imports():
+        from blockmover.experiments.kfold import kfold, seeds_of
 
     report = kfold(
         runs_dir,
@@ -708,7 +775,7 @@ def kfold_command(
         overrides=overrides or [],
         data_dir=data_dir,
         device=_device(device),
-        console=err,
+        console=err.console,
     )
     err.print(
         f"{len(report.trained)} trained, {len(report.reused)} already done, "
@@ -758,8 +825,9 @@ def compare_command(
     instruction scored by the fold run that never saw its scene), or on a
     probe file (--probes; intervals over start states and scenes).
     """
-    from blockmover.experiments import compare
-    from blockmover.experiments.kfold import seeds_of
+    with heavy_imports():
+        from blockmover.experiments import compare
+        from blockmover.experiments.kfold import seeds_of
 
     chosen = seeds_of(seeds)
     if curves:
@@ -817,7 +885,8 @@ def render(
     device: Device = None,
 ) -> None:
     """Draw the paper's Figure 3 for examples (before / after, source circled, target crossed)."""
-    from blockmover import viz
+    with heavy_imports():
+        from blockmover import viz
 
     _check_dataset(dataset)
     if curves:
@@ -830,7 +899,8 @@ def render(
             raise InputError(f"{run_dirs[0]} has no metrics.jsonl yet; train it first")
         err.print(f"wrote {escape(str(viz.render_curves(output, rows)))}")
         return
-    from blockmover.evaluate import evaluate_members, load_runs
+    with heavy_imports():
+        from blockmover.evaluate import evaluate_members, load_runs
 
     members = load_runs(run_dirs or [], _device(device))
     if world is not None:
@@ -889,12 +959,14 @@ def serve(
 
     --readout sets the read-out the page starts with; the page can switch it per prediction.
     """
-    from blockmover.predict import readout_choice
+    with heavy_imports():
+        from blockmover.predict import readout_choice
 
     readout_choice(readout)
-    from blockmover.api import BlockMover, DictPredictor
-    from blockmover.evaluate import load_runs
-    from blockmover.serve import allowed_hosts, run, scene_examples_for_page
+    with heavy_imports():
+        from blockmover.api import BlockMover, DictPredictor
+        from blockmover.evaluate import load_runs
+        from blockmover.serve import allowed_hosts, run, scene_examples_for_page
 
     if not 1 <= port <= 65535:
         raise InputError(f"--port takes a TCP port, 1 to 65535, not {port}")
