@@ -196,5 +196,8 @@ def test_bench_json_has_the_keys_of_issue_14(data_dir, monkeypatch, capsys):
     assert machine["model_name"] and isinstance(machine["flags"], list)
     ratio = report["training"]["seconds_per_epoch_median"] / report["training"]["floor_seconds"]
     assert report["training"]["floor_ratio"] == pytest.approx(ratio, rel=0.01)
-    assert report["startup"]["seconds_to_first_epoch"] > report["startup"]["import_torch_seconds"]
+    # Two timings, not compared: `blockmover train` now imports torch with the collector off
+    # (cli.heavy_imports), so its launch to first epoch can beat a plain `import torch`.
+    assert report["startup"]["seconds_to_first_epoch"] > 0
+    assert report["startup"]["import_torch_seconds"] > 0
     assert '"floor_ratio"' in capsys.readouterr().out
