@@ -1,6 +1,6 @@
 """Prediction may round differently than before, but never answer differently (issue 30).
 
-The faster prediction paths (one intra-op thread for small batches, the placement rewrite, the
+The faster prediction paths (the convolutions fused into one product, the placement rewrite, the
 relation layer's batched products) may change float rounding, and nothing more: with the shipped
 weights, every source is the one the code before issue 30 (543c770) predicted and every target
 lies within 1e-4 m of its target there, on blank dev and test and on labeled dev.
@@ -49,8 +49,8 @@ def test_shipped_predictions_are_those_before_the_speed_work(
 
 
 def test_one_instruction_at_a_time_is_the_batch(shipped, data_dir) -> None:
-    """The path of `blockmover.load().predict` (a batch of one, which runs at one intra-op
-    thread) gives each instruction the batch's source and, to rounding, its target."""
+    """The path of `blockmover.load().predict` (a batch of one) gives each instruction the
+    batch's source and, to rounding, its target."""
     from blockmover.api import BlockMover
 
     reference = np.load(REFERENCE)

@@ -17,8 +17,7 @@ their elementwise median (`combine="median"`); `blockmover reproduce` picks betw
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -238,27 +237,6 @@ def _per_block(weights: torch.Tensor, chosen: torch.Tensor) -> np.ndarray:
 
 COMBINES = ("mean", "median")
 
-SMALL_BATCH = 4
-"""Instructions: a batch of at most this many is predicted at one intra-op thread. One
-instruction is a few hundred small operations, for which a second OpenMP thread costs more in
-waking and waiting than it gives, and far more when another process holds the other core
-(docs/speed.md)."""
-
-
-@contextlib.contextmanager
-def intra_op_threads(threads: int | None) -> Iterator[None]:
-    """torch's intra-op threads set to `threads` (None: left as they are) for the block, then
-    set back. The count is the process's: a prediction in another thread meanwhile runs at it."""
-    before = torch.get_num_threads()
-    if threads is None or threads == before:
-        yield
-        return
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
 
 def predict(
     members: list[TrainedModel],
@@ -281,8 +259,7 @@ def predict(
     if combine not in COMBINES:
         raise InputError(f"combine cannot be {combine!r}: use one of {', '.join(COMBINES)}")
     chosen = readout_choice(readout)
-    threads = 1 if len(batch.lengths) <= SMALL_BATCH else None
-    with torch.inference_mode(), intra_op_threads(threads):
+    with torch.inference_mode():
         fields = _predict(members, batch, chunk, combine, chosen)
     blocks = without_source(batch.block_mask.cpu().numpy(), fields["source"])  # (B, N)
     placed = place(batch.world.cpu().numpy(), blocks, fields["target"], table_y)  # (B, 3)
