@@ -278,13 +278,25 @@ def training_flops(cfg: Config, data_dir: str | None = None) -> int:
 
 
 def inference_flops(members: list[TrainedModel], batch: Batch) -> int:
-    """FLOPs of every member's forward pass over `batch`, each instruction at its own length."""
+    """FLOPs of every member's forward pass over `batch`, each instruction at its own length.
+
+    Counted on the model's own convolutions, not the fused product a loaded model predicts
+    with (`CnnAttention.fuse`, whose zero-padded kernels multiply 25% more): the floor stays
+    the model's arithmetic, comparable across versions of the code."""
     total = 0
     with torch.no_grad():
         for m in members:
             m.model.eval()
+            modules = cast(nn.Module, m.model).modules()
+            fused = [(x, x.fused) for x in modules if getattr(x, "fused", None) is not None]
+            for module, _ in fused:
+                setattr(module, "fused", None)  # noqa: B010 (an older checkout has no `fused`)
             step = lambda b, m=m: m.model(b.words, b.lengths, b.world, b.block_mask)  # noqa: E731
-            total += split_flops(cast(nn.Module, m.model), batch, step, backward=False)
+            try:
+                total += split_flops(cast(nn.Module, m.model), batch, step, backward=False)
+            finally:
+                for module, weights in fused:
+                    setattr(module, "fused", weights)  # noqa: B010
     return total
 
 

@@ -104,7 +104,9 @@ def load_run(
         raise damaged_weights(path, str(err).strip().splitlines()[0][:160]) from None
     model.to(device)
     model.eval()
-    fuse_for_prediction(model)  # prediction's faster kernels: the same answers, other rounding
+    fuse_for_prediction(
+        cast(nn.Module, model)
+    )  # prediction's faster kernels: the same answers, other rounding
     return TrainedModel(run_dir, cfg, vocab, model, epoch)
 
 

@@ -152,7 +152,7 @@ class CnnAttention(nn.Module):
     def train(self, mode: bool = True) -> CnnAttention:
         if mode:
             self.fused = None  # weights about to change: the fused copy would go stale
-        return cast(CnnAttention, super().train(mode))
+        return super().train(mode)
 
     def _fused_contexts(self, hidden: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
         """`contexts` of every role through the fused product: (B, L, D) -> (B, roles, K * F)."""
