@@ -345,12 +345,17 @@ def time_inference(members: list[TrainedModel], examples: list[Example], batch: 
     }
 
 
-def seconds_one_at_a_time(mover: BlockMover, examples: list[Example]) -> float:
-    """Mean seconds of `mover.predict(world, instruction)`, one instruction after another."""
-    began = time.perf_counter()
-    for ex in examples:
-        mover.predict(ex.world.tolist(), ex.instruction)
-    return (time.perf_counter() - began) / len(examples)
+def seconds_one_at_a_time(mover: BlockMover, examples: list[Example], passes: int = 3) -> float:
+    """Seconds of one `mover.predict(world, instruction)`, one instruction after another: the
+    median over `passes` passes through `examples` of each pass's mean, so that one pass in a
+    slow moment of a shared machine does not set the figure."""
+    means = []
+    for _ in range(passes):
+        began = time.perf_counter()
+        for ex in examples:
+            mover.predict(ex.world.tolist(), ex.instruction)
+        means.append((time.perf_counter() - began) / len(examples))
+    return statistics.median(means)
 
 
 def time_shipped(examples: list[Example]) -> dict:
@@ -360,7 +365,7 @@ def time_shipped(examples: list[Example]) -> dict:
 
     mover = load()
     examples = examples[:100]
-    seconds_one_at_a_time(mover, examples[:10])  # warm up
+    seconds_one_at_a_time(mover, examples[:10], passes=1)  # warm up
     one_at_a_time = seconds_one_at_a_time(mover, examples)
     return {
         "config": mover.members[0].config.name,

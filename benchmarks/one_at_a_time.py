@@ -26,8 +26,8 @@ def main(argv: list[str] | None = None) -> float:
     args = parser.parse_args(argv)
     mover = blockmover.load(args.run)
     examples = load_split("test")[: args.instructions]
-    seconds_one_at_a_time(mover, examples[:10])  # warm up
-    best = min(seconds_one_at_a_time(mover, examples) for _ in range(args.passes))
+    seconds_one_at_a_time(mover, examples[:10], passes=1)  # warm up
+    best = min(seconds_one_at_a_time(mover, examples, passes=1) for _ in range(args.passes))
     print(round(1000 * best, 2))
     return best
 
