@@ -19,12 +19,13 @@ values already have their fields' types, becomes a `Config` without it (`config_
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from enum import Enum
 from importlib import resources
 from pathlib import Path
-from typing import Any, TypeVar, get_args, get_origin, get_type_hints
+from typing import Any, TypeVar, cast, get_args, get_origin, get_type_hints
 
 from blockmover.constants import BOARD_HALF_EXTENT
 from blockmover.errors import ConfigError
@@ -433,16 +434,21 @@ def valid_keys(node: Any = None, prefix: str = "") -> list[str]:
     return keys
 
 
+@functools.cache
+def _field_types(kind: type) -> dict[str, Any]:
+    """Field name -> its resolved type, for the dataclass `kind`."""
+    hints = get_type_hints(kind)
+    return {f.name: hints[f.name] for f in dataclasses.fields(kind)}
+
+
 def _choice_fields(node: type = Config, prefix: str = "") -> dict[str, type[Choice]]:
     """Dotted key -> its enum, for every choice of the config (e.g. `model.attention`)."""
-    hints = get_type_hints(node)
     found: dict[str, type[Choice]] = {}
-    for f in dataclasses.fields(node):
-        kind = hints[f.name]
+    for name, kind in _field_types(node).items():
         if dataclasses.is_dataclass(kind):
-            found.update(_choice_fields(kind, f"{prefix}{f.name}."))  # type: ignore[arg-type]
+            found.update(_choice_fields(kind, f"{prefix}{name}."))  # type: ignore[arg-type]
         elif isinstance(kind, type) and issubclass(kind, Choice):
-            found[f"{prefix}{f.name}"] = kind
+            found[f"{prefix}{name}"] = kind
     return found
 
 
@@ -609,7 +615,7 @@ def _exact_config(kind: type[D], values: Any) -> D | None:
     else: OmegaConf then converts it or refuses it, with its own messages."""
     if not isinstance(values, dict):
         return None
-    hints = _field_types(kind)
+    hints = _field_types(cast(type, kind))  # type[D]: hashable, which mypy cannot see
     if not set(values) <= set(hints):
         return None
     settings: dict[str, Any] = {}
@@ -628,17 +634,6 @@ def _exact_config(kind: type[D], values: Any) -> D | None:
             return None
         settings[key] = value
     return kind(**settings)
-
-
-_FIELD_TYPES: dict[type, dict[str, Any]] = {}
-
-
-def _field_types(kind: type) -> dict[str, Any]:
-    """Field name -> its resolved type, for the dataclass `kind` (cached)."""
-    if kind not in _FIELD_TYPES:
-        hints = get_type_hints(kind)
-        _FIELD_TYPES[kind] = {f.name: hints[f.name] for f in dataclasses.fields(kind)}
-    return _FIELD_TYPES[kind]
 
 
 def config_yaml(cfg: Config) -> str:
