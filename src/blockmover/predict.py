@@ -104,9 +104,8 @@ def load_run(
         raise damaged_weights(path, str(err).strip().splitlines()[0][:160]) from None
     model.to(device)
     model.eval()
-    fuse_for_prediction(
-        cast(nn.Module, model)
-    )  # prediction's faster kernels: the same answers, other rounding
+    # Prediction's faster kernels: the same answers in other float rounding.
+    fuse_for_prediction(cast(nn.Module, model))
     return TrainedModel(run_dir, cfg, vocab, model, epoch)
 
 

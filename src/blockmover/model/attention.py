@@ -122,8 +122,8 @@ class CnnAttention(nn.Module):
         self.filters = filters
         self.sentence_dim = len(kernel_sizes) * filters
         self.attention_matrix = _matrix(block_dim, self.sentence_dim)  # W_A, shared
-        self.fused: tuple[torch.Tensor, torch.Tensor] | None = None  # `fuse`: (K_w D, C), (C,)
-        self._window = (0, 0)  # `fuse`: the window's left padding and width
+        # `fuse`: weight (width * D, C), bias (C,), the window's left padding and width.
+        self.fused: tuple[torch.Tensor, torch.Tensor, int, int] | None = None
 
     def fuse(self) -> None:
         """For prediction only (ours): every convolution as one matrix product.
@@ -146,8 +146,7 @@ class CnnAttention(nn.Module):
                 blocks.append(window)
             weight = torch.cat(blocks).permute(2, 1, 0).reshape(-1, sum(len(b) for b in blocks))
             bias = torch.cat([cast(torch.Tensor, c.bias) for c in convs])
-        self.fused = (weight.contiguous(), bias)  # (width * D, C), (C,)
-        self._window = (left, width)
+        self.fused = (weight.contiguous(), bias, left, width)
 
     def train(self, mode: bool = True) -> CnnAttention:
         if mode:
@@ -156,8 +155,7 @@ class CnnAttention(nn.Module):
 
     def _fused_contexts(self, hidden: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
         """`contexts` of every role through the fused product: (B, L, D) -> (B, roles, K * F)."""
-        weight, bias = cast("tuple[torch.Tensor, torch.Tensor]", self.fused)
-        left, width = self._window
+        weight, bias, left, width = cast("tuple[torch.Tensor, torch.Tensor, int, int]", self.fused)
         batch, length, dim = hidden.shape
         padded = F.pad(hidden, (0, 0, left, width - 1 - left))  # (B, L + width - 1, D)
         windows = padded.unfold(1, width, 1).transpose(2, 3)  # (B, L, width, D)
