@@ -135,6 +135,9 @@ class BlockMover:
             arrays,
             [self.vocab.ids(words) for words in tokens],
             labels=[self.vocab.label_ids(given) for given in named],
+            spelled=[
+                self.vocab.spelled(words, given) for words, given in zip(tokens, named, strict=True)
+            ],
         )
         # Labeled worlds (the labeled data's blocks) stand on a table at LABELED_TABLE_Y.
         labeled = all(given is not None for given in named)

@@ -10,6 +10,8 @@ added, as the paper says, "only to the continuous target position variable"
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -47,14 +49,11 @@ def mirror_batch(
     sign = torch.where(flip, -1.0, 1.0)  # (B,)
     scale = 1.0 - (1.0 - sign)[:, None] * torch.tensor([1.0, 0.0, 0.0])  # (B, 3): -1 on x
     words = torch.where(flip[:, None], mirror_ids[batch.words], batch.words)  # (B, L)
-    return Batch(
-        words,
-        batch.lengths,
-        batch.world * scale[:, None, :],  # (B, N, 3)
-        batch.block_mask,
-        batch.source,
-        batch.target * scale,  # (B, 3)
-        batch.labels,  # a label names the same block mirrored
+    return dataclasses.replace(  # a label (and the words that spell it) names the same block
+        batch,
+        words=words,
+        world=batch.world * scale[:, None, :],  # (B, N, 3)
+        target=batch.target * scale,  # (B, 3)
     )
 
 

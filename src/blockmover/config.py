@@ -38,6 +38,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "Features",
+    "LabelSpelling",
     "GlobalNoise",
     "LastHiddenContext",
     "LossConfig",
@@ -185,6 +186,14 @@ class SyntheticGrammar(Choice):
     EXTENDED = "extended"  # + more phrasings, third from an edge, rows, above / below, templates
 
 
+class LabelSpelling(Choice):
+    """`model.label_spelling`: which sentence words spell a block's label (`spelling.py`;
+    beyond the paper, which has no labels)."""
+
+    EXACT = "exact"  # the label's own words, as the vocabulary has them
+    LOOSE = "loose"  # + typos, number words used as names, other names ("coke")
+
+
 class TrainData(Choice):
     """`train.data`: which half of the Bisk et al. release a run trains on (`data.TRAIN_DATASETS`;
     beyond the paper, which reads the blank half only)."""
@@ -250,6 +259,7 @@ class ModelConfig:
     )
     block_offset: bool = False  # the offset MLP also reads each candidate reference block
     block_labels: bool = False  # a labeled block reads its label's words and where they occur
+    label_spelling: LabelSpelling = LabelSpelling.EXACT  # block_labels only: what spells a label
     # last-hidden only (docs/deviations.md; docs/fidelity.md compares the two):
     last_hidden_context: LastHiddenContext = LastHiddenContext.TANH
 

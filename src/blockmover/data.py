@@ -27,10 +27,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from blockmover.config import Config, TrainData
+from blockmover.config import Config, LabelSpelling, TrainData
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.download import data_file
 from blockmover.errors import DataError
+from blockmover.spelling import spelled_positions
 from blockmover.worlds import LOGOS, block_labels
 
 __all__ = [
@@ -210,16 +211,23 @@ def tokenize(text: str) -> list[str]:
 
 
 class Vocab:
-    """Word ids built on train only; id 0 pads, id 1 is the unknown word."""
+    """Word ids built on train only; id 0 pads, id 1 is the unknown word. `spelling` says which
+    sentence words spell a block's label (`model.label_spelling`, `spelling.py`)."""
 
-    def __init__(self, words: list[str]) -> None:
+    def __init__(self, words: list[str], spelling: LabelSpelling = LabelSpelling.EXACT) -> None:
         self.words = ["<pad>", "<unk>", *words]
         self.index = {w: i for i, w in enumerate(self.words)}
+        self.spelling = spelling
 
     @classmethod
-    def build(cls, instructions: list[str], min_count: int = 1) -> Vocab:
+    def build(
+        cls,
+        instructions: list[str],
+        min_count: int = 1,
+        spelling: LabelSpelling = LabelSpelling.EXACT,
+    ) -> Vocab:
         counts = Counter(tok for text in instructions for tok in tokenize(text))
-        return cls(sorted(w for w, c in counts.items() if c >= min_count))
+        return cls(sorted(w for w, c in counts.items() if c >= min_count), spelling)
 
     def __len__(self) -> int:
         return len(self.words)
@@ -253,6 +261,16 @@ class Vocab:
             return None
         return [[self.index[t] for t in tokenize(label) if t in self.index] for label in labels]
 
+    def spelled(
+        self, tokens: list[str], labels: tuple[str, ...] | list[str] | None
+    ) -> list[list[int]] | None:
+        """With `loose` spelling, the positions of the words that spell each block's label
+        (`spelling.spelled_positions`); None for a blank world or `exact` spelling, where the
+        model matches word ids against `label_ids` itself."""
+        if labels is None or self.spelling == LabelSpelling.EXACT:
+            return None
+        return spelled_positions(tokens, [tokenize(label) for label in labels])
+
 
 @dataclass
 class Batch:
@@ -260,7 +278,9 @@ class Batch:
 
     words (B, L) long, PAD-padded; lengths (B,); world (B, N, 3); block_mask (B, N) bool;
     source (B,) long; target (B, 3); labels (B, N, K) long, the word ids of each block's label,
-    PAD-padded (a blank block is all PAD), or None when every world of the batch is blank.
+    PAD-padded (a blank block is all PAD), or None when every world of the batch is blank;
+    spelled (B, N, L) bool, word t spells block i's label (`Vocab.spelled`), or None: the model
+    then matches `words` against `labels`.
     """
 
     words: torch.Tensor
@@ -270,6 +290,7 @@ class Batch:
     source: torch.Tensor
     target: torch.Tensor
     labels: torch.Tensor | None = None
+    spelled: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.words.shape[0]
@@ -294,6 +315,7 @@ class Batch:
             source=self.source[rows],
             target=self.target[rows],
             labels=None if labels is None else labels[rows][:, cut],
+            spelled=None if self.spelled is None else self.spelled[rows][:, cut, :length],
         )
 
     def to(self, device: torch.device | str) -> Batch:
@@ -305,6 +327,7 @@ class Batch:
             source=self.source.to(device),
             target=self.target.to(device),
             labels=None if self.labels is None else self.labels.to(device),
+            spelled=None if self.spelled is None else self.spelled.to(device),
         )
 
 
@@ -330,9 +353,11 @@ def collate(
     sources: list[int] | None = None,
     targets: list[np.ndarray] | None = None,
     labels: list[list[list[int]] | None] | None = None,
+    spelled: list[list[list[int]] | None] | None = None,
 ) -> Batch:
     """Pad instructions and worlds of any size into one Batch; `labels`, per world, each
-    block's label word ids (`Vocab.label_ids`) or None for a blank world.
+    block's label word ids (`Vocab.label_ids`) or None for a blank world; `spelled`, per world,
+    the positions of the words that spell each block's label (`Vocab.spelled`) or None.
 
     Built in a few whole-array operations, not a tensor per row: a split of 2,500 instructions
     took 0.3 s row by row, most of a trainer's data preparation.
@@ -362,6 +387,7 @@ def collate(
             np.stack(targets) if targets is not None else np.zeros((size, 3)), dtype=torch.float32
         ),
         labels=_label_tensor(labels, max_blocks),
+        spelled=_spelled_tensor(spelled, max_blocks, max_len),
     )
 
 
@@ -379,14 +405,34 @@ def _label_tensor(labels: list[list[list[int]] | None] | None, blocks: int) -> t
     return torch.from_numpy(np.asarray(rows, dtype=np.int64).reshape(len(labels), blocks, width))
 
 
+def _spelled_tensor(
+    spelled: list[list[list[int]] | None] | None, blocks: int, length: int
+) -> torch.Tensor | None:
+    """(B, N, L) bool: word t spells block i's label; None when no world has spellings."""
+    if spelled is None or all(world is None for world in spelled):
+        return None
+    at = np.zeros((len(spelled), blocks, length), dtype=bool)
+    index = [
+        (row, block, t)
+        for row, world in enumerate(spelled)
+        for block, positions in enumerate(world or [])
+        for t in positions
+    ]  # plain tuples, then one assignment
+    if index:
+        at[tuple(np.asarray(index).T)] = True
+    return torch.from_numpy(at)
+
+
 def make_batch(examples: list[Example], vocab: Vocab) -> Batch:
     """The whole split as one padded Batch (done once; training indexes into it)."""
+    tokens = [vocab.tokens(ex.instruction) for ex in examples]
     return collate(
         [ex.world for ex in examples],
-        [vocab.encode(ex.instruction) for ex in examples],
+        [vocab.ids(words) for words in tokens],
         [ex.source for ex in examples],
         [ex.target for ex in examples],
         [vocab.label_ids(ex.labels) for ex in examples],
+        [vocab.spelled(words, ex.labels) for words, ex in zip(tokens, examples, strict=True)],
     )
 
 

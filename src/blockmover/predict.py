@@ -158,7 +158,7 @@ def _metadata(path: Path, meta: dict[str, Any]) -> tuple[Config, Vocab, int]:
     if isinstance(epoch, bool) or not isinstance(epoch, int):
         raise damaged_weights(path, f"its epoch is {epoch!r}, not a whole number")
     try:
-        vocab = Vocab(words)
+        vocab = Vocab(words, cfg.model.label_spelling)
     except (ValueError, TypeError, KeyError) as err:
         raise damaged_weights(path, f"its vocabulary cannot be used ({err})") from None
     return cfg, vocab, epoch
@@ -228,7 +228,14 @@ def run_model(
     """One member's outputs on a batch already on the right device (inference mode: no
     autograd bookkeeping at all, the same arithmetic as no_grad), its target read by `readout`
     (None: the run's own)."""
-    out = member.model(batch.words, batch.lengths, batch.world, batch.block_mask, batch.labels)
+    out = member.model(
+        batch.words,
+        batch.lengths,
+        batch.world,
+        batch.block_mask,
+        batch.labels,
+        spelled=batch.spelled,
+    )
     return outputs_of(out, member_readout(member, readout))
 
 

@@ -172,7 +172,9 @@ def score_split(
     parts = {"loss_source": 0.0, "loss_target": 0.0}
     for rows in chunks:
         sub = batch.index(rows)
-        out = model(sub.words, sub.lengths, sub.world, sub.block_mask, sub.labels)
+        out = model(
+            sub.words, sub.lengths, sub.world, sub.block_mask, sub.labels, spelled=sub.spelled
+        )
         gold = reference_gold(sub, cfg)
         losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator, gold)
         loss += losses["total"].item() * len(rows)

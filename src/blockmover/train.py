@@ -11,6 +11,7 @@ at any point resumes from its last finished epoch with the same numbers (`resume
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
@@ -204,7 +205,9 @@ def _train(
         train_examples = train_examples + synthetic_examples(
             blank, cfg.train.synthetic, grammar=cfg.train.synthetic_grammar
         )
-    vocab = Vocab.build(vocabulary_texts(train_examples), cfg.train.vocab_min_count)
+    vocab = Vocab.build(
+        vocabulary_texts(train_examples), cfg.train.vocab_min_count, cfg.model.label_spelling
+    )
     train_batch = make_batch(train_examples, vocab)
     mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
     dev_batch = make_batch(dev_examples, vocab).to(device)
@@ -333,11 +336,16 @@ def _train_epoch(
             batch = mirror_batch(batch, mirror_ids, cfg.train.mirror, generator)
         gold = reference_gold(batch, cfg)  # from the world before the noise
         world, target = add_noise(batch.world, batch.target, cfg.train, generator)
-        batch = Batch(
-            batch.words, batch.lengths, world, batch.block_mask, batch.source, target, batch.labels
-        ).to(device)
+        batch = dataclasses.replace(batch, world=world, target=target).to(device)
         with PRECISIONS[Precision(cfg.train.precision)](device):
-            out = model(batch.words, batch.lengths, batch.world, batch.block_mask, batch.labels)
+            out = model(
+                batch.words,
+                batch.lengths,
+                batch.world,
+                batch.block_mask,
+                batch.labels,
+                spelled=batch.spelled,
+            )
         out = out.float()  # the loss in float32 (float32 tensors are returned as they are)
         gold = None if gold is None else gold.to(device)
         losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator, gold)

@@ -203,9 +203,11 @@ class BiskBaseline(nn.Module):
         world: torch.Tensor,
         block_mask: torch.Tensor,
         labels: torch.Tensor | None = None,
+        spelled: torch.Tensor | None = None,
     ) -> ModelOutput:
         """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask -> ModelOutput. The
-        baselines read no block labels (`labels` is accepted and ignored, as for blank blocks)."""
+        baselines read no block labels (`labels` and `spelled` are accepted and ignored, as for
+        blank blocks)."""
         blocks = world / BLOCK_LENGTH  # (B, N, 3) block lengths
         _, _, _, source_position = self.source_tower(words, lengths, blocks, block_mask)
         sentence, slot_logits, offset, _ = self.target_tower(words, lengths, blocks, block_mask)

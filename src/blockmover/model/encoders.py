@@ -77,11 +77,16 @@ class LabelEncoder(nn.Module):
         words: torch.Tensor,
         hidden: torch.Tensor,
         embedding: nn.Embedding,
+        spelled: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """(B, N, K) label ids (PAD-padded), (B, L) sentence ids, (B, L, D) states -> (B, N, C)."""
+        """(B, N, K) label ids (PAD-padded), (B, L) sentence ids, (B, L, D) states, optional
+        (B, N, L) words that spell each label (`model.label_spelling: loose`; None: the words
+        whose ids are the label's) -> (B, N, C)."""
         real = labels != 0  # (B, N, K)
-        spelled = (words[:, None, None, :] == labels[..., None]) & real[..., None]  # (B, N, K, L)
-        at = spelled.any(2).to(hidden.dtype)  # (B, N, L): word t spells block i's label
+        if spelled is None:
+            matches = (words[:, None, None, :] == labels[..., None]) & real[..., None]  # (B,N,K,L)
+            spelled = matches.any(2)  # (B, N, L)
+        at = spelled.to(hidden.dtype)  # (B, N, L): word t spells block i's label
         count = at.sum(-1, keepdim=True)  # (B, N, 1)
         states = torch.einsum("bnl,bld->bnd", at, hidden) / count.clamp(min=1)  # (B, N, D)
         vectors = embedding(labels) * real[..., None]  # (B, N, K, E)

@@ -89,10 +89,12 @@ class SourceTargetModel(nn.Module):
         block_mask: torch.Tensor,
         labels: torch.Tensor | None = None,
         roles: tuple[str, ...] = ROLES,
+        spelled: torch.Tensor | None = None,
     ) -> ModelOutput:
         """(B, L) ids, (B,) lengths, (B, N, 3) metres, (B, N) mask, optional (B, N, K) block label
-        ids -> ModelOutput, with the outputs of the attention roles not in `roles` None. A model
-        without `block_labels` reads every block as blank."""
+        ids and (B, N, L) words that spell them (`Batch.spelled`) -> ModelOutput, with the
+        outputs of the attention roles not in `roles` None. A model without `block_labels` reads
+        every block as blank."""
         word_mask = words != 0  # (B, L)
         hidden, last = self.encoder(words, lengths)  # (B, L, D), (B, D)
         feats = block_features(world, block_mask, self.features, self.board_half_extent)
@@ -103,7 +105,7 @@ class SourceTargetModel(nn.Module):
             feats = torch.cat([feats, count_features(world, block_mask)], -1)  # (B, N, F' + 16)
         named = None
         if self.labels is not None and labels is not None:
-            named = self.labels(labels, words, hidden, self.encoder.embedding)  # (B, N, C)
+            named = self.labels(labels, words, hidden, self.encoder.embedding, spelled)  # (B,N,C)
         blocks = self.block_encoder(feats, named)  # (B, N, C)
         if self.relation is not None:
             blocks = self.relation(blocks, block_mask, world, hidden, word_mask)  # (B, N, C)
@@ -165,10 +167,11 @@ class NonJointModel(nn.Module):
         world: torch.Tensor,
         block_mask: torch.Tensor,
         labels: torch.Tensor | None = None,
+        spelled: torch.Tensor | None = None,
     ) -> ModelOutput:
-        source = self.source_model(words, lengths, world, block_mask, labels, ("source",))
+        source = self.source_model(words, lengths, world, block_mask, labels, ("source",), spelled)
         target = self.target_model(
-            words, lengths, world, block_mask, labels, ("reference", "offset")
+            words, lengths, world, block_mask, labels, ("reference", "offset"), spelled
         )
         return ModelOutput(
             source_logits=source.source_logits,

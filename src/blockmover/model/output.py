@@ -69,7 +69,9 @@ class ModelFamily(Protocol):
     """The contract of every `model.kind` (an nn.Module; `model.registry.MODELS` builds them).
 
     forward: words (B, L) ids (0 pads), lengths (B,), world (B, N, 3) metres, block_mask (B, N),
-    optional labels (B, N, K) block label word ids (None: blank blocks) -> a whole ModelOutput. `sentence_dim` is D_s of `offset_sentence`, which sizes the REINFORCE
+    optional labels (B, N, K) block label word ids (None: blank blocks) and spelled (B, N, L),
+    the words that spell them (None: the words whose ids are the label's) -> a whole
+    ModelOutput. `sentence_dim` is D_s of `offset_sentence`, which sizes the REINFORCE
     baseline; `clip_groups` are the parameters gradient clipping applies to, one group per
     separately trained model; `parts` names a two-model family's source and target models (empty
     for a model trained as one).
@@ -84,6 +86,7 @@ class ModelFamily(Protocol):
         world: torch.Tensor,
         block_mask: torch.Tensor,
         labels: torch.Tensor | None = None,
+        spelled: torch.Tensor | None = None,
     ) -> ModelOutput: ...
 
     def clip_groups(self) -> list[list[nn.Parameter]]: ...
