@@ -51,7 +51,7 @@ def test_compare_runs_is_b_minus_a_paired_by_seed(monkeypatch) -> None:
         "B-0": _scored([1, 1, 1, 1, 0, 1], [1, 1, 1, 1, 1, 1], moves),
         "B-1": _scored([1, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 2], moves),
     }
-    monkeypatch.setattr(compare, "run_errors", lambda run, split, data_dir=None: runs[run])
+    monkeypatch.setattr(compare, "run_errors", lambda run, split, data_dir=None, dataset="blank": runs[run])  # fmt: skip
     monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1, 0, 1, 0], bool))
     report = compare.compare_runs("A", "B", "dev", [0, 1])
     source, target = report["b_minus_a"]["source_acc"], report["b_minus_a"]["target_mean"]
@@ -65,6 +65,29 @@ def test_compare_runs_is_b_minus_a_paired_by_seed(monkeypatch) -> None:
     assert report["B"]["per_seed"] == [[5 / 6, 1.0], [1.0, 2.0]]
     lines = compare.summary(report)
     assert "B - A source_acc: +50.0 points" in lines[3]
+
+
+def test_compare_on_the_labeled_data_scores_its_split(monkeypatch) -> None:
+    moves = [("7_num0", 0), ("7_num0", 1), ("9_logo3", 0)]
+    asked = []
+
+    def run_errors(run, split, data_dir=None, dataset="blank"):
+        asked.append((run, split, dataset))
+        return _scored([1, 1, 0] if run.startswith("B") else [1, 0, 0], [1, 1, 1], moves)
+
+    monkeypatch.setattr(compare, "run_errors", run_errors)
+    monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1], bool))
+    report = compare.compare_runs("A", "B", "dev", [0], dataset="labeled")
+    assert asked == [("A-0", "dev", "labeled"), ("B-0", "dev", "labeled")]
+    assert report["dataset"] == "labeled" and report["b_minus_a"]["source_acc"][0] == pytest.approx(
+        1 / 3
+    )
+    assert compare.summary(report)[0].startswith("labeled dev; seeds 0")
+
+
+def test_compare_refuses_labeled_folds() -> None:
+    result = CliRunner().invoke(app, ["compare", "A", "B", "--dataset", "labeled", "--folds", "4"])
+    assert result.exit_code == 2 and "--dataset labeled" in result.output
 
 
 def test_compare_needs_two_prefixes_and_says_so() -> None:

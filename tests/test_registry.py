@@ -17,6 +17,7 @@ from blockmover.config import (
     ClipScope,
     ConfigError,
     Features,
+    LabelSpelling,
     LastHiddenContext,
     ModelKind,
     PartSelection,
@@ -40,6 +41,7 @@ from blockmover.model.attention import ATTENTION, LAST_HIDDEN_CONTEXTS
 from blockmover.model.output import LOSS_READOUTS, TARGET_READOUTS
 from blockmover.optim import ADAM_KERNELS
 from blockmover.probes import GRAMMARS
+from blockmover.spelling import SPELLINGS
 from blockmover.train import CLIP_SCOPES, PART_SELECTION, PRECISIONS, SELECTION
 
 CONFIGS = sorted(shipped_configs())
@@ -59,6 +61,7 @@ def test_every_choice_has_its_registry_entry():
         Precision: PRECISIONS,
         AdamKernel: ADAM_KERNELS,
         SyntheticGrammar: GRAMMARS,
+        LabelSpelling: SPELLINGS,
     }
     for kind, registry in registries.items():
         assert set(registry) == set(kind), kind.__name__

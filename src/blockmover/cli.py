@@ -815,6 +815,7 @@ def compare_command(
     ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     data_dir: DataDir = None,
+    dataset: Dataset = "blank",
 ) -> None:
     """Seed-paired comparison of runs B against runs A, with bootstrap intervals.
 
@@ -837,12 +838,15 @@ def compare_command(
     if len(prefixes) != 2:
         raise InputError(f"compare takes two run prefixes, A and B, not {len(prefixes)}")
     a, b = prefixes
+    _check_dataset(dataset)
+    if dataset != "blank" and (folds or probes or probe_file is not None):
+        raise InputError("--dataset labeled compares on a labeled split: drop --folds and --probes")
     if probes or probe_file is not None:
         from blockmover.probes import SHIPPED
 
         report = compare.compare_probes(a, b, chosen, folds, probe_file or SHIPPED, data_dir)
     else:
-        report = compare.compare_runs(a, b, split, chosen, folds, data_dir)
+        report = compare.compare_runs(a, b, split, chosen, folds, data_dir, dataset)
     if as_json:
         typer.echo(json.dumps(report, indent=1))
     else:

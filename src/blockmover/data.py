@@ -31,7 +31,7 @@ from blockmover.config import Config, LabelSpelling, TrainData
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.download import data_file
 from blockmover.errors import DataError
-from blockmover.spelling import spelled_positions
+from blockmover.spelling import SPELLINGS
 from blockmover.worlds import LOGOS, block_labels
 
 __all__ = [
@@ -265,11 +265,11 @@ class Vocab:
         self, tokens: list[str], labels: tuple[str, ...] | list[str] | None
     ) -> list[list[int]] | None:
         """With `loose` spelling, the positions of the words that spell each block's label
-        (`spelling.spelled_positions`); None for a blank world or `exact` spelling, where the
-        model matches word ids against `label_ids` itself."""
+        (`spelling.SPELLINGS`); None for a blank world or `exact` spelling, where the model
+        matches word ids against `label_ids` itself (the same positions)."""
         if labels is None or self.spelling == LabelSpelling.EXACT:
             return None
-        return spelled_positions(tokens, [tokenize(label) for label in labels])
+        return SPELLINGS[self.spelling](tokens, [tokenize(label) for label in labels])
 
 
 @dataclass

@@ -21,6 +21,9 @@ same way, and a misspelling the training sentences never had still finds its blo
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
+
+from blockmover.config import LabelSpelling
 
 MIN_TYPO_CHARS = 5
 LONG_TOKEN_CHARS = 7
@@ -93,6 +96,9 @@ MEASURES = frozenset(
 ALIASES = {"coke": "coca", "hewlett": "hp", "packard": "hp"}
 """Other names of a logo, word -> the label token it stands for."""
 
+NOT_TYPOS = frozenset({"shall", "shelf", "smell", "spell", "swell", "burner"})
+"""English words one edit from a logo ("shell", "burger") that are not it."""
+
 
 @functools.cache
 def edits(word: str, token: str) -> int:
@@ -112,7 +118,7 @@ def edits(word: str, token: str) -> int:
 @functools.cache
 def is_typo(word: str, token: str) -> bool:
     """Is `word` a misspelling of the label token `token` (see the module's rules)?"""
-    if word == token or not (word.isalpha() and token.isalpha()):
+    if word == token or word in NOT_TYPOS or not (word.isalpha() and token.isalpha()):
         return False
     if len(word) < MIN_TYPO_CHARS or word[0] != token[0]:
         return False
@@ -139,11 +145,22 @@ def names_number(tokens: list[str], position: int) -> str | None:
     return digit if before == "the" and after in BLOCK_NOUNS else None
 
 
-def spelled_positions(tokens: list[str], labels: list[list[str]]) -> list[list[int]]:
+def _parts(labels: list[list[str]]) -> list[set[str]]:
+    """Each label's words and numbers (punctuation spells nothing: "McDonald's" is "mcdonald"
+    and "s")."""
+    return [{part for part in label if part.isalnum()} for label in labels]
+
+
+def exact_positions(tokens: list[str], labels: list[list[str]]) -> list[list[int]]:
+    """For each block's label, given as its tokens, the positions of the words that are one of
+    its words (`exact`: what the model's own id match finds, for words the vocabulary holds)."""
+    return [[t for t, word in enumerate(tokens) if word in own] for own in _parts(labels)]
+
+
+def loose_positions(tokens: list[str], labels: list[list[str]]) -> list[list[int]]:
     """For each block's label, given as its tokens ("burger king" -> two), the positions of the
-    sentence words that spell one of its words or numbers (punctuation in a label spells
-    nothing: "McDonald's" is "mcdonald" and "s")."""
-    parts = [{part for part in label if part.isalnum()} for label in labels]
+    sentence words that spell one of its words or numbers by the module's rules."""
+    parts = _parts(labels)
     every = tuple(sorted(set().union(*parts)))
     found: list[list[int]] = [[] for _ in labels]
     for position, word in enumerate(tokens):
@@ -156,3 +173,11 @@ def spelled_positions(tokens: list[str], labels: list[list[str]]) -> list[list[i
                 if own & spelled:
                     found[block].append(position)
     return found
+
+
+SPELLINGS: dict[LabelSpelling, Callable[[list[str], list[list[str]]], list[list[int]]]] = {
+    LabelSpelling.EXACT: exact_positions,
+    LabelSpelling.LOOSE: loose_positions,
+}
+"""`model.label_spelling` -> the words of a sentence that spell each block's label. `exact`
+runs do not call theirs: the model matches word ids against label ids, the same positions."""

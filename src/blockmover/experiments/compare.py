@@ -33,7 +33,7 @@ KEYS = (("source_acc", "source_correct"), ("target_mean", "target_error"))
 """Each reported metric and the per-example error it averages."""
 RESAMPLES = 2000
 REPORT_KEYS = {"split", "seeds", "folds", "file", "probes", "b_minus_a", "b_minus_a_scene_interval"}
-REPORT_KEYS |= {"target_mean_by_reference"}
+REPORT_KEYS |= {"target_mean_by_reference", "dataset"}
 """A report's keys other than the two sides' (which are named by their prefixes)."""
 
 
@@ -44,14 +44,15 @@ def concatenated(folds: list[Scored]) -> Scored:
     return Scored(summarize(errors), errors, moves)
 
 
-def touches_a_block(split: str, folds: int, data_dir: str | Path | None = None) -> np.ndarray:
+def touches_a_block(
+    split: str, folds: int, data_dir: str | Path | None = None, dataset: str = "blank"
+) -> np.ndarray:
     """(E,) whether each instruction's target touches a block (it has a gold reference,
     `features.gold_references`), in the order the runs are scored in."""
-    train = load_split("train", data_dir)
     parts = (
-        [split_folds(train, folds, f)[1] for f in range(folds)]
+        [split_folds(load_split("train", data_dir), folds, f)[1] for f in range(folds)]
         if folds
-        else [load_split(split, data_dir)]
+        else [load_split(split, data_dir, dataset)]
     )
     examples = [ex for part in parts for ex in part]
     batch = make_batch(examples, Vocab([]))
@@ -80,8 +81,10 @@ def compare_runs(
     seeds: Sequence[int] = (0, 1, 2, 3, 4),
     folds: int = 0,
     data_dir: str | Path | None = None,
+    dataset: str = "blank",
 ) -> dict[str, Any]:
-    """Runs `A-S` against `B-S` on `split` (with `folds`, `A-foldF-S` on their held-out folds):
+    """Runs `A-S` against `B-S` on `split` of `dataset` (with `folds`, `A-foldF-S` on their
+    held-out folds of blank train):
     each side's mean ± std over seeds, B - A with intervals over moves (`b_minus_a`) and over
     scenes (`b_minus_a_scene_interval`), and the target mean split by whether the target
     touches a block."""
@@ -99,13 +102,15 @@ def compare_runs(
         }
     else:
         scored = {
-            side: [run_errors(f"{prefix}-{s}", split, data_dir) for s in seeds]
+            side: [run_errors(f"{prefix}-{s}", split, data_dir, dataset=dataset) for s in seeds]
             for side, prefix in (("a", a), ("b", b))
         }
     moves = scored["a"][0].moves
     if not all(r.moves == moves for side in scored.values() for r in side):
         raise ValueError("the runs were scored on different examples")
     report: dict[str, Any] = {"split": split, "seeds": seeds, "folds": folds}
+    if dataset != "blank":
+        report["dataset"] = dataset
     for side, prefix in (("a", a), ("b", b)):
         per_seed = [r.metrics for r in scored[side]]
         report[prefix] = {m: mean_std([x[m] for x in per_seed]) for m, _ in KEYS} | {
@@ -118,7 +123,7 @@ def compare_runs(
         metric: [float(difference[key].mean()), intervals[metric]] for metric, key in KEYS
     }
     report["b_minus_a_scene_interval"] = {m: by_scene[m] for m, _ in KEYS}
-    touches = touches_a_block(split, folds, data_dir)
+    touches = touches_a_block(split, folds, data_dir, dataset)
     report["target_mean_by_reference"] = {
         prefix: {
             "touches_a_block": float(np.mean([r.errors["target_error"][touches] for r in side])),
@@ -241,7 +246,9 @@ def summary(report: dict[str, Any]) -> list[str]:
     where = (
         f"probes of {report['file']} ({report['probes']})"
         if "file" in report
-        else f"{report['split']}" + (f", {report['folds']} folds" if report["folds"] else "")
+        else ("labeled " if report.get("dataset") == "labeled" else "")
+        + f"{report['split']}"
+        + (f", {report['folds']} folds" if report["folds"] else "")
     )
     lines = [f"{where}; seeds {', '.join(map(str, report['seeds']))}"]
     for side in sides:
