@@ -131,3 +131,46 @@ def test_loading_and_predicting_do_not_import_torch_dynamo() -> None:
         "model.predict([[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.0]], 'move the left block')\n"
     )
     assert not imports_torch_dynamo(code)
+
+
+def test_labeled_worlds_go_to_the_labeled_members_loaded_once():
+    """A mover with a `labeled` loader answers worlds with labels by those members (loaded on
+    the first such world, once) and blank worlds by its own, each in its place in a batch."""
+    blank, labeled = _mover(), _mover("best", ["model.block_labels=true"])
+    calls = []
+
+    def load_labeled():
+        calls.append(1)
+        return labeled.members
+
+    mover = BlockMover(blank.members, labeled=load_labeled)
+    mover.predict(WORLD, "move the left block onto the right one")
+    assert calls == []  # a blank world loads nothing more
+    names = ["1", "2", "3", "4"]
+    texts = ["move 1 onto 2", "move the left block right", "put 3 left of 4"]
+    mixed = mover.predict_many([WORLD] * 3, texts, [names, None, names])
+    assert calls == [1]
+    alone = [
+        labeled.predict(WORLD, texts[0], names),
+        blank.predict(WORLD, texts[1]),
+        labeled.predict(WORLD, texts[2], names),
+    ]
+    for got, want in zip(mixed, alone, strict=True):  # a batch pads: rounding may differ
+        assert got.source == want.source and got.labels == want.labels
+        assert got.placed_target == pytest.approx(want.placed_target, abs=1e-5)
+    mover.predict(WORLD, texts[0], names)
+    assert calls == [1] and mover.for_labeled_worlds() is mover.for_labeled_worlds()
+    assert blank.for_labeled_worlds() is blank  # no loader: the mover reads labels itself
+
+
+def test_a_run_folder_answers_labeled_worlds_itself(tmp_path, monkeypatch):
+    """`blockmover.load(RUN)` reads every world with RUN; only `load()` with no run folder
+    takes the shipped labeled weights for labeled worlds."""
+    import blockmover.api as api
+
+    monkeypatch.setattr(
+        api, "load_runs", lambda dirs, device="cpu", dataset="blank": _mover().members
+    )
+    monkeypatch.setattr(api, "shipped", lambda device="cpu": lambda: [])
+    assert api.load(tmp_path)._load_labeled is None
+    assert api.load()._load_labeled is not None

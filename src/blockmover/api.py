@@ -17,6 +17,7 @@ pose resting on the table or on a block (`blockmover.placement`). `load(..., rea
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -30,7 +31,7 @@ from blockmover.data import collate
 from blockmover.errors import InputError
 from blockmover.evaluate import load_runs
 from blockmover.model.output import readout_of
-from blockmover.predict import TrainedModel, predict, readout_choice
+from blockmover.predict import TrainedModel, predict, readout_choice, shipped_run
 from blockmover.worlds import check_labels
 
 __all__ = ["MAX_BLOCKS", "BlockMover", "DictPredictor", "Result", "check_world", "load"]
@@ -75,7 +76,9 @@ class BlockMover:
 
     `readout` (`expectation` or `most-probable`) reads every member's target that way; None
     keeps each run's own (`loss.readout`). `table_y` is the height of a block on the table, in
-    metres, which placement rests blocks on.
+    metres, which placement rests blocks on. `labeled`, if given, loads the members that read
+    worlds whose blocks carry labels (the shipped `labeled` weights); it is called on the first
+    such world, so a blank-only user never loads them.
     """
 
     max_blocks = MAX_BLOCKS
@@ -85,6 +88,7 @@ class BlockMover:
         members: list[TrainedModel],
         readout: str | TargetReadout | None = None,
         table_y: float = TABLE_Y,
+        labeled: Callable[[], list[TrainedModel]] | None = None,
     ):
         self.members = members
         self.vocab = members[0].vocab
@@ -93,6 +97,17 @@ class BlockMover:
         # The read-out names the mode (`loss.readout`; a sampling model may be read by E[R]).
         self.readout = self.readout_asked or readout_of(members[0].config.loss)
         self.target_mode = _target_mode(self.readout)
+        self._load_labeled = labeled
+        self._labeled: BlockMover | None = None
+
+    def for_labeled_worlds(self) -> BlockMover:
+        """The mover that answers for worlds whose blocks carry labels: this one, or the
+        `labeled` members, loaded once."""
+        if self._load_labeled is None:
+            return self
+        if self._labeled is None:
+            self._labeled = BlockMover(self._load_labeled(), self.readout_asked, self.table_y)
+        return self._labeled
 
     def predict(
         self,
@@ -116,7 +131,6 @@ class BlockMover:
         """Batched: one forward pass per member for all the instructions. `labels`: per world,
         one label per block or None (blank blocks)."""
         asked = readout_choice(readout) or self.readout_asked
-        used = asked or self.readout
         if len(worlds) != len(instructions):
             raise InputError(f"{len(worlds)} worlds but {len(instructions)} instructions")
         if labels is not None and len(labels) != len(worlds):
@@ -129,6 +143,35 @@ class BlockMover:
         for text in instructions:
             if not isinstance(text, str) or not text.strip():
                 raise InputError("an instruction is a non-empty string")
+        rows = [i for i, given in enumerate(named) if given is not None]
+        if self._load_labeled is None or not rows:
+            return self._answer(arrays, instructions, named, asked)
+        labeled = self.for_labeled_worlds()
+        results: list[Result | None] = [None] * len(arrays)
+        for mover, chosen in (
+            (labeled, rows),
+            (self, [i for i, given in enumerate(named) if given is None]),
+        ):
+            if chosen:
+                answers = mover._answer(
+                    [arrays[i] for i in chosen],
+                    [instructions[i] for i in chosen],
+                    [named[i] for i in chosen],
+                    asked,
+                )
+                for i, answer in zip(chosen, answers, strict=True):
+                    results[i] = answer
+        return [r for r in results if r is not None]
+
+    def _answer(
+        self,
+        arrays: list[np.ndarray],
+        instructions: list[str],
+        named: list[list[str] | None],
+        asked: TargetReadout | None,
+    ) -> list[Result]:
+        """Checked worlds, instructions and labels -> this mover's results, in order."""
+        used = asked or self.readout
         # Each instruction is tokenised once, for its ids, its words and its unknown words.
         tokens = [self.vocab.tokens(t) for t in instructions]
         batch = collate(
@@ -205,9 +248,20 @@ def load(
     readout: str | None = None,
 ) -> BlockMover:
     """A trained run folder (or several, for their ensemble), ready to predict; with none, the
-    `best` weights shipped inside the package. `readout`: `expectation` or `most-probable` to
-    read the target that way, None for the run's own (`loss.readout`)."""
+    weights shipped inside the package: `best` for blank worlds and, for worlds whose blocks
+    carry labels, `labeled` (`predict.SHIPPED_WEIGHTS`; loaded on the first such world).
+    `readout`: `expectation` or `most-probable` to read the target that way, None for the run's
+    own (`loss.readout`)."""
     if isinstance(run_dirs, (str, Path)):
         run_dirs = [run_dirs]
     chosen = readout_choice(readout)  # checked before any weights are read
-    return BlockMover(load_runs(list(run_dirs or []), device), readout=chosen)
+    members = load_runs(list(run_dirs or []), device)
+    return BlockMover(members, chosen, labeled=None if run_dirs else shipped(device))
+
+
+def shipped(device: str | torch.device = "cpu") -> Callable[[], list[TrainedModel]] | None:
+    """A loader of the shipped weights for labeled worlds, for a BlockMover without run folders;
+    None when they are the blank worlds' own (an install without `labeled` weights)."""
+    if shipped_run("labeled") == shipped_run("blank"):
+        return None
+    return lambda: load_runs([], device, dataset="labeled")

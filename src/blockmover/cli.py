@@ -32,6 +32,8 @@ from blockmover.files import STDOUT, is_stdout
 if TYPE_CHECKING:
     from rich.console import Console
 
+    from blockmover.api import BlockMover
+
 
 class _Screen:
     """Standard output or standard error as a rich Console, made on its first use: rich's
@@ -193,6 +195,17 @@ def heavy_imports() -> Iterator[None]:
             gc.enable()
 
 
+def _mover(
+    run_dirs: list[Path] | None, device: str | None, readout: str | None = None
+) -> BlockMover:
+    """A BlockMover of the run folder(s) given, or of the shipped weights: `best`, and for
+    worlds whose blocks carry labels the shipped `labeled` weights (`blockmover.load`)."""
+    with heavy_imports():
+        from blockmover.api import load
+
+    return load(list(run_dirs) if run_dirs else None, _device(device), readout)
+
+
 def _device(device: str | None) -> str:
     import torch
 
@@ -342,7 +355,7 @@ def predict_command(
     if split is not None:
         if output is None:
             raise InputError(f"--split needs --output FILE.jsonl (or {STDOUT}: standard output)")
-        members = load_runs(run_dirs or [], _device(device))
+        members = load_runs(run_dirs or [], _device(device), dataset)
         result = evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
         write_jsonl(output, prediction_rows(result))
         where = "standard output" if is_stdout(output) else escape(str(output))
@@ -351,13 +364,12 @@ def predict_command(
     if instruction is None:
         raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
     with heavy_imports():
-        from blockmover.api import BlockMover
         from blockmover.worlds import read_labeled_world
 
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks, labels = read_labeled_world(world, scene, state)
     texts = _read_instructions(instruction)
-    mover = BlockMover(load_runs(run_dirs or [], _device(device)), readout=readout)
+    mover = _mover(run_dirs, device, readout)
     for answer in mover.predict_many([blocks] * len(texts), texts, [labels] * len(texts)):
         typer.echo(json.dumps(answer.to_dict()))
 
@@ -430,7 +442,7 @@ def evaluate(
     if bootstrap is not None and bootstrap < 1:
         raise InputError("--bootstrap takes a number of resamples, at least 1")
     readout_choice(readout)
-    members = load_runs(run_dirs or [], _device(device))
+    members = load_runs(run_dirs or [], _device(device), dataset)
     run_dirs = [m.run_dir for m in members]
     result = evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
     if errors:
@@ -906,15 +918,13 @@ def render(
     with heavy_imports():
         from blockmover.evaluate import evaluate_members, load_runs
 
-    members = load_runs(run_dirs or [], _device(device))
     if world is not None:
-        from blockmover.api import BlockMover
         from blockmover.worlds import read_labeled_world
 
         if not instruction:
             raise InputError("--world needs --instruction")
         blocks, labels = read_labeled_world(world)
-        r = BlockMover(members).predict(blocks, instruction, labels)
+        r = _mover(run_dirs, device).predict(blocks, instruction, labels)
         path = viz.render_example(
             output,
             blocks,
@@ -927,6 +937,7 @@ def render(
         )
         err.print(f"wrote {escape(str(path))}")
         return
+    members = load_runs(run_dirs or [], _device(device), dataset)
     result = evaluate_members(members, split, data_dir, dataset=dataset)
     paths = viz.render_split_examples(
         result, split, output, index=index, worst=worst, best=best, image_format=image_format
@@ -968,8 +979,7 @@ def serve(
 
     readout_choice(readout)
     with heavy_imports():
-        from blockmover.api import BlockMover, DictPredictor
-        from blockmover.evaluate import load_runs
+        from blockmover.api import DictPredictor
         from blockmover.serve import allowed_hosts, run, scene_examples_for_page
 
     if not 1 <= port <= 65535:
@@ -980,7 +990,7 @@ def serve(
         hosts = allowed_hosts(host, allow_host or [])
     except ValueError as e:
         raise InputError(f"--host/--allow-host: {e}") from None
-    mover = BlockMover(load_runs(run_dirs or [], _device(device)), readout=readout)
+    mover = _mover(run_dirs, device, readout)
     try:
         scenes, note = scene_examples_for_page(data_dir), ""
     except DataError as e:  # the page still works on its built-in world

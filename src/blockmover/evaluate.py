@@ -37,11 +37,11 @@ from blockmover.predict import (
 
 
 def load_runs(
-    run_dirs: Sequence[str | Path], device: str | torch.device = "cpu"
+    run_dirs: Sequence[str | Path], device: str | torch.device = "cpu", dataset: str = "blank"
 ) -> list[TrainedModel]:
     """Several run folders as ensemble members; they must share one vocabulary. None given means
-    the shipped `best` weights (`predict.shipped_run`)."""
-    members = [load_run(d, device) for d in (run_dirs or [shipped_run()])]
+    the weights shipped for `dataset`'s worlds (`predict.shipped_run`)."""
+    members = [load_run(d, device) for d in (run_dirs or [shipped_run(dataset)])]
     for m in members[1:]:
         if m.vocab.words != members[0].vocab.words:
             raise RunError(

@@ -65,10 +65,21 @@ class TrainedModel:
     epoch: int
 
 
-def shipped_run() -> Path:
-    """The run folder of the `best` weights that ship inside the package (seed 0;
-    docs/best.md): what `blockmover.load()`, `predict`, `evaluate` and `serve` use without one."""
-    folder = Path(str(resources.files("blockmover") / "weights" / "best"))
+SHIPPED_WEIGHTS = {"blank": "best", "labeled": "labeled"}
+"""Dataset -> the folder under `weights/` of the weights that read its worlds when no run
+folder is given: `best` (seed 0; docs/best.md) and, for labeled worlds, `labeled` (seed 0 of the
+`labeled` config; docs/labeled.md). An install without `labeled` reads labeled worlds with
+`best`, which reads both kinds."""
+
+
+def shipped_run(dataset: str = "blank") -> Path:
+    """The run folder of the weights that ship inside the package for `dataset`'s worlds
+    (`SHIPPED_WEIGHTS`): what `blockmover.load()`, `predict`, `evaluate` and `serve` use without
+    one."""
+    weights = resources.files("blockmover") / "weights"
+    folder = Path(str(weights / SHIPPED_WEIGHTS.get(dataset, "best")))
+    if dataset != "blank" and not (folder / BEST).is_file():
+        folder = Path(str(weights / SHIPPED_WEIGHTS["blank"]))
     if not (folder / BEST).is_file():
         raise RunError(
             f"this install has no shipped weights ({folder / BEST} is missing): give a run folder "
