@@ -333,6 +333,36 @@ def test_shipped_weights_reproduce_their_recorded_dev_metrics(data_dir) -> None:
 
 
 @pytest.mark.slow
+def test_shipped_labeled_weights_answer_labeled_worlds_with_their_recorded_metrics(
+    data_dir, tmp_path
+) -> None:
+    """The labeled weights ship beside `best`; with no run folder, `predict --dataset labeled`
+    writes their predictions, which score (from the JSONL) what they recorded on labeled dev."""
+    import runpy
+
+    from typer.testing import CliRunner
+
+    from blockmover.checkpoint import load_weights
+    from blockmover.cli import app
+    from blockmover.predict import BEST, shipped_run
+
+    folder = shipped_run("labeled")
+    assert folder != shipped_run("blank") and folder.name == "labeled"
+    _, meta = load_weights(folder / BEST)
+    assert meta["config"]["name"] == "labeled" and meta["config"]["train"]["data"] == "labeled"
+    recorded = meta["dev_metrics"]
+    out = tmp_path / "preds.jsonl"
+    args = ["predict", "--dataset", "labeled", "--split", "dev", "--output", str(out)]
+    result = CliRunner().invoke(app, [*args, "--data-dir", str(data_dir)])
+    assert result.exit_code == 0, result.output
+    script = Path(__file__).resolve().parents[1] / "scripts" / "score_predictions.py"
+    scored = runpy.run_path(str(script))["score"](str(out))
+    assert scored["instructions"] == 1719 and scored["source_acc"] == recorded["source_acc"]
+    for key in ("target_mean", "target_median"):
+        assert abs(scored[key] - recorded[key]) < 1e-4, key
+
+
+@pytest.mark.slow
 def test_evaluate_reports_reference_accuracy(data_dir, capsys) -> None:
     from typer.testing import CliRunner
 
@@ -395,6 +425,17 @@ def test_the_package_level_load_takes_no_argument_and_uses_the_shipped_weights()
     world = [[0.0, 0.1, 0.0], [0.3, 0.1, 0.0], [-0.3, 0.1, 0.2]]
     answer = blockmover.load().predict(world, "move the leftmost block to the right of the others")
     assert 0 <= answer.source < len(world) and len(answer.target) == 3
+
+
+def test_the_package_level_load_reads_labeled_worlds_with_the_labeled_weights() -> None:
+    import blockmover
+
+    world = [[0.0, 0.1, 0.0], [0.5, 0.1, 0.0], [-0.5, 0.1, 0.5]]
+    mover = blockmover.load()
+    answer = mover.predict(world, "move block 3 to the left of block 1", labels=["1", "2", "3"])
+    assert answer.source == 2 and answer.labels == ["1", "2", "3"]
+    assert mover.members[0].config.name == "best"
+    assert mover.for_labeled_worlds().members[0].config.name == "labeled"
 
 
 def test_a_model_with_count_features_reads_them_and_trains_through_them() -> None:

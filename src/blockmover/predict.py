@@ -35,7 +35,7 @@ from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks
 from blockmover.errors import InputError, RunError
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.attention import fuse_for_prediction
-from blockmover.model.output import outputs_of, predicted_target, readout_of
+from blockmover.model.output import forward, outputs_of, predicted_target, readout_of
 from blockmover.placement import place, without_source
 
 __all__ = [
@@ -239,14 +239,7 @@ def run_model(
     """One member's outputs on a batch already on the right device (inference mode: no
     autograd bookkeeping at all, the same arithmetic as no_grad), its target read by `readout`
     (None: the run's own)."""
-    out = member.model(
-        batch.words,
-        batch.lengths,
-        batch.world,
-        batch.block_mask,
-        batch.labels,
-        spelled=batch.spelled,
-    )
+    out = forward(member.model, batch)
     return outputs_of(out, member_readout(member, readout))
 
 

@@ -24,7 +24,7 @@ from blockmover.features import gold_references
 from blockmover.losses import Criterion, Stage
 from blockmover.metrics import compute_metrics
 from blockmover.model import ModelFamily
-from blockmover.model.output import outputs_of, readout_of
+from blockmover.model.output import forward, outputs_of, readout_of
 
 __all__ = [
     "PART_SCORES",
@@ -172,9 +172,7 @@ def score_split(
     parts = {"loss_source": 0.0, "loss_target": 0.0}
     for rows in chunks:
         sub = batch.index(rows)
-        out = model(
-            sub.words, sub.lengths, sub.world, sub.block_mask, sub.labels, spelled=sub.spelled
-        )
+        out = forward(model, sub)
         gold = reference_gold(sub, cfg)
         losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator, gold)
         loss += losses["total"].item() * len(rows)

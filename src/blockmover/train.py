@@ -59,6 +59,7 @@ from blockmover.errors import RunError, TrainingError
 from blockmover.files import plain_cause
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.model import ModelFamily, build_model
+from blockmover.model.output import forward
 from blockmover.optim import Adam
 from blockmover.resume import (
     provenance,
@@ -338,14 +339,7 @@ def _train_epoch(
         world, target = add_noise(batch.world, batch.target, cfg.train, generator)
         batch = dataclasses.replace(batch, world=world, target=target).to(device)
         with PRECISIONS[Precision(cfg.train.precision)](device):
-            out = model(
-                batch.words,
-                batch.lengths,
-                batch.world,
-                batch.block_mask,
-                batch.labels,
-                spelled=batch.spelled,
-            )
+            out = forward(model, batch)
         out = out.float()  # the loss in float32 (float32 tensors are returned as they are)
         gold = None if gold is None else gold.to(device)
         losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator, gold)

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields, replace
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import torch
 from torch import nn
 
 from blockmover.config import LossConfig, TargetLoss, TargetReadout
+
+if TYPE_CHECKING:
+    from blockmover.data import Batch
 
 
 @dataclass
@@ -105,6 +108,19 @@ class ModelFamily(Protocol):
     def train(self, mode: bool = True) -> Any: ...
 
     def eval(self) -> Any: ...
+
+
+def forward(model: ModelFamily, batch: Batch) -> ModelOutput:
+    """The model on a Batch's inputs: its words, lengths, world, block mask, block labels and
+    the words that spell them."""
+    return model(
+        batch.words,
+        batch.lengths,
+        batch.world,
+        batch.block_mask,
+        batch.labels,
+        spelled=batch.spelled,
+    )
 
 
 def xavier_init(module: nn.Module) -> None:
