@@ -20,7 +20,7 @@ PACKAGE = Path(blockmover.__file__).resolve().parent
 
 ORDER = [
     ["errors", "files", "config", "constants", "download"],  # files: the one file writer
-    ["data", "worlds", "grammar", "placement"],  # placement: world geometry, numpy only
+    ["data", "worlds", "grammar", "placement", "spelling"],  # placement: world geometry, numpy only
     ["probes", "augment"],  # the probe files; training-set noise, mirroring, templated sentences
     ["features"],
     ["model"],  # the package and every module in it
