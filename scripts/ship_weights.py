@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from blockmover.checkpoint import load_weights, save_weights
-from blockmover.config import config_from_dict, config_to_dict, load_config
+from blockmover.config import TrainData, config_from_dict, config_to_dict, load_config
+from blockmover.data import TRAIN_DATASETS
 from blockmover.errors import BlockmoverError
 from blockmover.evaluate import evaluate_members
 from blockmover.predict import BEST, SHIPPED_WEIGHTS, load_run
@@ -64,7 +65,7 @@ def main(run_dir: str, name: str = "best") -> None:
         "epoch": meta.get("epoch", -1),
         "provenance": {**provenance, "run": Path(run_dir).name},
     }
-    dataset = "labeled" if config["train"]["data"] == "labeled" else "blank"
+    dataset = TRAIN_DATASETS[TrainData(config["train"]["data"])][0]  # the one it selects on
     save_weights(dest, _Weights(state), shipped)
     dev = evaluate_members([load_run(dest.parent)], "dev", dataset=dataset).metrics
     save_weights(dest, _Weights(state), {**shipped, "dev_metrics": dev})

@@ -195,15 +195,17 @@ def heavy_imports() -> Iterator[None]:
             gc.enable()
 
 
-def _mover(
-    run_dirs: list[Path] | None, device: str | None, readout: str | None = None
+def _world_mover(
+    run_dirs: list[Path] | None, device: str | None, labels: object, readout: str | None = None
 ) -> BlockMover:
-    """A BlockMover of the run folder(s) given, or of the shipped weights: `best`, and for
-    worlds whose blocks carry labels the shipped `labeled` weights (`blockmover.load`)."""
+    """A BlockMover for one world: of the run folder(s) given, or of the weights shipped for
+    its kind (`labeled` when its blocks carry labels, else `best`), the other never loaded."""
     with heavy_imports():
-        from blockmover.api import load
+        from blockmover.api import BlockMover
+        from blockmover.evaluate import load_runs
 
-    return load(list(run_dirs) if run_dirs else None, _device(device), readout)
+    dataset = "blank" if labels is None else "labeled"
+    return BlockMover(load_runs(run_dirs or [], _device(device), dataset), readout=readout)
 
 
 def _device(device: str | None) -> str:
@@ -369,7 +371,7 @@ def predict_command(
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks, labels = read_labeled_world(world, scene, state)
     texts = _read_instructions(instruction)
-    mover = _mover(run_dirs, device, readout)
+    mover = _world_mover(run_dirs, device, labels, readout)
     for answer in mover.predict_many([blocks] * len(texts), texts, [labels] * len(texts)):
         typer.echo(json.dumps(answer.to_dict()))
 
@@ -924,7 +926,7 @@ def render(
         if not instruction:
             raise InputError("--world needs --instruction")
         blocks, labels = read_labeled_world(world)
-        r = _mover(run_dirs, device).predict(blocks, instruction, labels)
+        r = _world_mover(run_dirs, device, labels).predict(blocks, instruction, labels)
         path = viz.render_example(
             output,
             blocks,
@@ -979,7 +981,7 @@ def serve(
 
     readout_choice(readout)
     with heavy_imports():
-        from blockmover.api import DictPredictor
+        from blockmover.api import DictPredictor, load
         from blockmover.serve import allowed_hosts, run, scene_examples_for_page
 
     if not 1 <= port <= 65535:
@@ -990,7 +992,7 @@ def serve(
         hosts = allowed_hosts(host, allow_host or [])
     except ValueError as e:
         raise InputError(f"--host/--allow-host: {e}") from None
-    mover = _mover(run_dirs, device, readout)
+    mover = load(list(run_dirs or []), _device(device), readout)  # no run: both shipped kinds
     try:
         scenes, note = scene_examples_for_page(data_dir), ""
     except DataError as e:  # the page still works on its built-in world

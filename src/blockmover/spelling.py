@@ -100,7 +100,6 @@ NOT_TYPOS = frozenset({"shall", "shelf", "smell", "spell", "swell", "burner"})
 """English words one edit from a logo ("shell", "burger") that are not it."""
 
 
-@functools.cache
 def edits(word: str, token: str) -> int:
     """Optimal-string-alignment distance (Levenshtein plus swaps of neighbouring letters)."""
     previous2: list[int] = []
