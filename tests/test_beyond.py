@@ -496,3 +496,54 @@ def test_relation_layer_is_its_einsums_bit_for_bit(batch, blocks, words) -> None
         out = forward(state, block_mask, relations, hidden, word_mask)
         found.append([out, *torch.autograd.grad(out.sum(), [state, hidden, *layer.parameters()])])
     assert all(torch.equal(a, b) for a, b in zip(*found, strict=True))
+
+
+def test_the_careful_grammar_reads_stack_tops_corners_neighbours_and_two_spaces() -> None:
+    """A careful reader's grammar: "the leftmost block" is the top of the leftmost stack, a
+    block may be named through its neighbour, targets beside a block stand on the table, one
+    and two spaces away, and every move moves its block."""
+    from blockmover.config import SyntheticGrammar
+    from blockmover.probes import GRAMMARS
+
+    world = np.array(
+        [
+            [-4 * L, TABLE_Y, 3 * L],  # 0: under 1
+            [-4 * L, TABLE_Y + L, 3 * L],  # 1: the top of the tallest (and leftmost) stack
+            [-3 * L, TABLE_Y, 3 * L],  # 2: just right of the stack
+            [0.0, TABLE_Y, 0.0],  # 3: the centre
+            [4 * L, TABLE_Y, -4 * L],  # 4: the bottom right corner, the rightmost
+        ]
+    )
+    careful = GRAMMARS[SyntheticGrammar.CAREFUL]
+    probes = list(
+        probes_of_world("train", "toy", 0, world, np.random.default_rng(0), True, careful)
+    )
+    blocks = {"leftmost": 1, "tallest-stack": 1, "right-of-leftmost": 2, "under-leftmost": 0}
+    blocks |= {"centre": 3, "bottom-right-corner": 4, "rightmost": 4}
+    offsets = {"left": [-1, 0, 0], "right": [1, 0, 0], "above": [0, 0, 1], "below": [0, 0, -1]}
+    offsets |= {f"{name}-2": [2 * v for v in offset] for name, offset in offsets.items()}
+    kinds = [p.kind.split("|") for p in probes]
+    for (src, rel, ref), p in zip(kinds, probes, strict=True):
+        if src in blocks:
+            assert p.source == blocks[src], p.instruction
+        target = np.asarray(p.target)
+        if ref in blocks and rel != "on":  # beside a block, on the table, one or two spaces
+            expected = world[blocks[ref]] + np.array(offsets[rel]) * L
+            assert np.allclose(target, [expected[0], TABLE_Y, expected[2]], atol=1e-4)
+        assert np.linalg.norm(target - world[p.source]) > 0.5 * L  # a move moves
+        others = np.delete(world, p.source, axis=0)
+        assert np.linalg.norm(others - target, axis=1).min() > 0.5 * L  # a free cell
+        assert src != "under-leftmost"  # block 0 has a block on it: never moved
+    assert {"tallest-stack", "bottom-right-corner", "right-of-leftmost"} <= {k[0] for k in kinds}
+    assert "under-leftmost" in {k[2] for k in kinds}
+    assert set(offsets) <= {k[1] for k in kinds}
+    on_stack = [
+        p.instruction
+        for p, k in zip(probes, kinds, strict=True)
+        if k[1:] == ["on", "tallest-stack"]
+    ]
+    assert on_stack and all(text.endswith("on top of the tallest stack") for text in on_stack)
+    # The base and extended grammars still describe only blocks on the table.
+    extended = GRAMMARS[SyntheticGrammar.EXTENDED]
+    found = probes_of_world("train", "toy", 0, world, np.random.default_rng(0), True, extended)
+    assert all(p.source != 1 for p in found)

@@ -13,7 +13,7 @@ runner-up by at least `MARGIN` block lengths.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -171,11 +171,21 @@ def _in_row(row: int, from_top: bool, largest_x: bool):
 class Grammar:
     """What templated instructions are made of: descriptors (name -> (phrasings, function(world,
     candidates) -> index or None)), relations (name -> (phrasings, offset from the reference in
-    block lengths)) and templates with {s}, {r} and {t} slots."""
+    block lengths)) and templates with {s}, {r} and {t} slots.
+
+    A `careful` grammar reads as a careful reader would (`CAREFUL`): a description holds for
+    every clear block, the tops of stacks too, not only for the blocks on the table; a block may
+    also be described through its neighbour (`neighbours`: name -> (phrasings, offset in block
+    lengths), "the block just right of the leftmost block"); a descriptor may be phrased
+    otherwise where it names the reference (`references`: "on top of the tallest stack"); a
+    target beside a block stands on the table; and a move moves its block."""
 
     descriptors: dict
     relations: dict
     templates: tuple[str, ...]
+    careful: bool = False
+    neighbours: dict = field(default_factory=dict)
+    references: dict = field(default_factory=dict)
 
 
 def _more(table: dict, extra: dict) -> dict:
@@ -264,9 +274,131 @@ EXTENDED = Grammar(
         "{s} goes {r} {t}",
     ),
 )
+
+
+def _corner(right: bool, top: bool):
+    """The block nearest a corner of the board: the largest of (+-x +- z) / sqrt 2."""
+    sign = np.array([1.0 if right else -1.0, 1.0 if top else -1.0]) / np.sqrt(2)
+
+    def describe(w: np.ndarray, c: np.ndarray) -> int | None:
+        return _ranked(w[:, [0, 2]] @ sign, c, largest=True, rank=0)
+
+    return describe
+
+
+def _tallest(w: np.ndarray, c: np.ndarray) -> int | None:
+    """The top block of the tallest stack: the highest clear block, a level above every other
+    clear block, and itself on another block."""
+    top = _ranked(w[:, 1], c, largest=True, rank=0)
+    return top if top is not None and w[top, 1] - w[:, 1].min() > BLOCK_LENGTH / 2 else None
+
+
+def _neighbour(world: np.ndarray, base: int, offset: np.ndarray) -> int | None:
+    """The block one `offset` (block lengths) from block `base`, within 0.4 block lengths on
+    every axis; beside a block (no y in `offset`) the top block of the column there, at any
+    level ("the block just right of the stack"). None if there is none."""
+    gap = np.abs(world - (world[base] + offset * BLOCK_LENGTH))  # (N, 3)
+    axes = [0, 2] if offset[1] == 0 else [0, 1, 2]
+    near = gap[:, axes].max(axis=1) < 0.4 * BLOCK_LENGTH  # (N,)
+    near[base] = False
+    found = np.flatnonzero(near)
+    return int(found[np.argmax(world[found, 1])]) if len(found) else None
+
+
+_CORNERS = {
+    f"{v}-{h}-corner": (
+        tuple(
+            phrase.format(corner=f"{v} {h}")
+            for phrase in (
+                "the block in the {corner} corner",
+                "the block closest to the {corner} corner",
+                "the block nearest the {corner} corner",
+                "the {corner} block",
+            )
+        ),
+        _corner(h == "right", v == "top"),
+    )
+    for v in ("top", "bottom")
+    for h in ("left", "right")
+}
+_FOURTH = {
+    f"fourth-{edge}": (
+        (f"the fourth block from the {edge}", f"the 4th block from the {edge}"),
+        _axis(axis, largest, 3),
+    )
+    for edge, axis, largest in (
+        ("left", 0, False),
+        ("right", 0, True),
+        ("top", 2, True),
+        ("bottom", 2, False),
+    )
+}
+_TWO_SPACES = {
+    f"{name}-2": (
+        tuple(
+            phrase.format(side=side)
+            for phrase in ("two spaces {side}", "two blocks {side}", "2 spaces {side}")
+            for side in sides
+        ),
+        np.array(offset) * 2.0,
+    )
+    for name, sides, offset in (
+        ("left", ("to the left of", "left of"), [-1.0, 0.0, 0.0]),
+        ("right", ("to the right of", "right of"), [1.0, 0.0, 0.0]),
+        ("above", ("above",), [0.0, 0.0, 1.0]),
+        ("below", ("below",), [0.0, 0.0, -1.0]),
+    )
+}
+CAREFUL = Grammar(
+    descriptors=_more(
+        EXTENDED.descriptors,
+        {
+            **_CORNERS,
+            **_FOURTH,
+            "tallest-stack": (
+                (
+                    "the block on top of the tallest stack",
+                    "the top block of the tallest stack",
+                    "the highest block",
+                ),
+                _tallest,
+            ),
+        },
+    ),
+    relations=_more(
+        EXTENDED.relations,
+        {
+            "left": ("one space to the left of", "one block to the left of"),
+            "right": ("one space to the right of", "one block to the right of"),
+            "above": ("one space above",),
+            "below": ("one space below",),
+            **_TWO_SPACES,
+        },
+    ),
+    templates=EXTENDED.templates,
+    careful=True,
+    neighbours={
+        "left-of": (("to the left of", "just left of", "left of"), np.array([-1.0, 0.0, 0.0])),
+        "right-of": (
+            ("to the right of", "just right of", "right of"),
+            np.array([1.0, 0.0, 0.0]),
+        ),
+        "above": (("above", "just above"), np.array([0.0, 0.0, 1.0])),
+        "below": (("below", "just below"), np.array([0.0, 0.0, -1.0])),
+        "under": (("under", "beneath", "underneath"), np.array([0.0, -1.0, 0.0])),
+    },
+    references={"tallest-stack": ("the tallest stack", "the highest stack")},
+)
+"""The extended grammar read as a careful reader reads (`Grammar.careful`), with the kinds a
+careful probe asks: the block nearest each corner, the fourth block from each edge, the top of
+the tallest stack, a block described through its neighbour (left, right, above, below or under
+a described block), and offsets of one and two spaces on every side."""
+
+
 GRAMMARS = {
     SyntheticGrammar.BASE: Grammar(DESCRIPTORS, RELATIONS, TEMPLATES),
     SyntheticGrammar.EXTENDED: EXTENDED,
+    SyntheticGrammar.CAREFUL: CAREFUL,
 }
 """`train.synthetic_grammar` -> its Grammar. `base` is the shipped probe set's own."""
 
@@ -338,31 +470,49 @@ def probes_of_world(
     descriptor's first phrasing and the first template; otherwise phrasings are drawn. The
     descriptors, relations and templates are `grammar`'s."""
     descriptors, relations, templates = grammar.descriptors, grammar.relations, grammar.templates
-    candidates = _clear(world) & (world[:, 1] < BLOCK_LENGTH)  # (N,) clear, on the table
+    clear = _clear(world)  # (N,)
+    candidates = clear if grammar.careful else clear & (world[:, 1] < BLOCK_LENGTH)  # (N,)
     # Each descriptor's block, and the rounded world, once per world (the trainer of `best`
     # builds 14,000 candidate probes before its first epoch).
     described = {name: fn(world, candidates) for name, (_, fn) in descriptors.items()}
+    phrasings = {name: phrases for name, (phrases, _) in descriptors.items()}
+    for base_name, base in list(described.items()):  # through a neighbour, one step
+        if base is None or base_name in grammar.references:  # not "the block under the stack"
+            continue
+        for near, (near_phrases, offset) in grammar.neighbours.items():
+            name = f"{near}-{base_name}"
+            described[name] = _neighbour(world, base, offset)
+            phrasings[name] = tuple(
+                f"the block {n} {_reference(b)}" for n in near_phrases for b in phrasings[base_name]
+            )
+    as_reference = {**phrasings, **grammar.references}
     rounded = np.round(world, 4).tolist()
     offsets = np.stack([offset for _, offset in relations.values()]) * BLOCK_LENGTH  # (R, 3)
+    on_table = np.array([offset[1] == 0 for _, offset in relations.values()])  # (R,) side ones
     found = []  # (source descriptor, source, relation, reference descriptor, target)
     for src_name, source in described.items():
-        if source is None:
+        if source is None or not clear[source]:
             continue
         others = np.delete(world, source, axis=0)  # (N - 1, 3)
         for ref_name, reference in described.items():
             if reference is None or reference == source:
                 continue
             targets = world[reference] + offsets  # (R, 3): one per relation
+            if grammar.careful:  # beside a block is on the table, and a move moves
+                targets[on_table, 1] = world[:, 1].min()
             gaps = np.linalg.norm(others[None] - targets[:, None], axis=-1).min(axis=1)  # (R,)
+            free = gaps >= 0.6 * BLOCK_LENGTH  # (R,) else the cell is taken
+            if grammar.careful:
+                free &= np.linalg.norm(targets - world[source], axis=1) >= 0.6 * BLOCK_LENGTH
             rounded_targets = np.round(targets, 4).tolist()
-            for rel, target, gap in zip(relations, rounded_targets, gaps, strict=True):
-                if gap >= 0.6 * BLOCK_LENGTH:  # else the cell is taken
+            for rel, target, ok in zip(relations, rounded_targets, free, strict=True):
+                if ok:
                     found.append((src_name, source, rel, ref_name, target))
     # Four phrasing draws per probe, in sentence order: template, source, relation, reference.
     # One rng.integers call over all of them is the stream that one rng.choice(options) per
     # draw gives (rng.choice draws rng.integers(len(options))), at a fraction of the cost.
     sizes = [
-        (len(templates), len(descriptors[s][0]), len(relations[r][0]), len(descriptors[t][0]))
+        (len(templates), len(phrasings[s]), len(relations[r][0]), len(as_reference[t]))
         for s, _, r, t, _ in found
     ]
     draws = np.zeros((len(found), 4), dtype=np.int64)
@@ -372,9 +522,9 @@ def probes_of_world(
         found, draws.tolist(), strict=True
     ):
         text = templates[tpl].format(
-            s=descriptors[src_name][0][s],
+            s=phrasings[src_name][s],
             r=relations[rel][0][r],
-            t=_reference(descriptors[ref_name][0][t]),
+            t=_reference(as_reference[ref_name][t]),
         )
         yield Probe(
             split=split,

@@ -23,6 +23,7 @@ from blockmover.config import SyntheticGrammar
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.files import write_file
 from blockmover.grammar import (
+    CAREFUL,
     DESCRIPTORS,
     EXTENDED,
     GRAMMARS,
@@ -39,6 +40,8 @@ from blockmover.grammar import (
 )
 
 __all__ = [
+    "CAREFUL",
+    "CAREFUL_FILE",
     "DESCRIPTORS",
     "EXTENDED",
     "GRAMMARS",
@@ -64,6 +67,12 @@ __all__ = [
 
 PARAPHRASED_FILE = Path(__file__).with_name("probes-paraphrased.jsonl")
 
+CAREFUL_FILE = Path(__file__).with_name("probes-careful.jsonl")
+"""Probes of the careful grammar's kinds (`grammar.CAREFUL`: stack tops, corners, neighbours,
+two spaces), phrased as its training sentences are drawn, from another seed: on worlds a run
+never trained in (dev worlds, or a k-fold run's held-out fold) they ask whether it learned the
+kinds rather than the sentences."""
+
 SHIPPED = Path(__file__).with_name("probes.jsonl")
 """The probe set that ships with blockmover (3 probes per start state of train and dev)."""
 
@@ -74,9 +83,11 @@ def build_probe_file(
     grammar: Grammar = GRAMMARS[SyntheticGrammar.BASE],
     per_world: int = 3,
     canonical: bool = True,
+    seed: int = 0,
 ) -> list[Probe]:
     """Rebuild a probe file from the train and dev scene files (never test): the shipped set by
-    default, `PARAPHRASED_FILE` with `grammar=PARAPHRASED, canonical=False`."""
+    default, `PARAPHRASED_FILE` with `grammar=PARAPHRASED, canonical=False`, `CAREFUL_FILE` with
+    `grammar=CAREFUL, canonical=False, seed=1`."""
     from blockmover.data import SPLIT_FILES, read_scenes
     from blockmover.download import data_file
 
@@ -88,7 +99,7 @@ def build_probe_file(
             for scene in scenes
             for move in scene["notes"]
         ]
-    probes = build_probes(worlds, per_world, canonical=canonical, grammar=grammar)
+    probes = build_probes(worlds, per_world, seed, canonical, grammar)
     write_probes(probes, path)
     return probes
 
@@ -135,3 +146,5 @@ if __name__ == "__main__":  # python -m blockmover.probes: rebuild the shipped f
     print(f"wrote {len(build_probe_file())} probes to {SHIPPED}")
     paraphrased = build_probe_file(PARAPHRASED_FILE, grammar=PARAPHRASED, canonical=False)
     print(f"wrote {len(paraphrased)} probes to {PARAPHRASED_FILE}")
+    careful = build_probe_file(CAREFUL_FILE, grammar=CAREFUL, canonical=False, seed=1)
+    print(f"wrote {len(careful)} probes to {CAREFUL_FILE}")
