@@ -300,20 +300,30 @@ def test_shipped_probe_file_is_from_train_and_dev_worlds_only() -> None:
     assert {p.split for p in probes} == {"train", "dev"}
 
 
-def test_paraphrased_probes_ask_in_words_no_training_grammar_has() -> None:
-    from blockmover.probes import GRAMMARS, PARAPHRASED, PARAPHRASED_FILE, read_probes
+@pytest.mark.parametrize("careful", [False, True])
+def test_paraphrased_probes_ask_in_words_no_training_grammar_has(careful: bool) -> None:
+    from blockmover import probes as P
 
-    for grammar in GRAMMARS.values():
-        assert not set(PARAPHRASED.templates) & set(grammar.templates)
+    paraphrased = P.CAREFUL_PARAPHRASED if careful else P.PARAPHRASED
+    file = P.CAREFUL_PARAPHRASED_FILE if careful else P.PARAPHRASED_FILE
+    for grammar in P.GRAMMARS.values():
+        assert not set(paraphrased.templates) & set(grammar.templates)
         for mine, theirs in (
-            (PARAPHRASED.descriptors, grammar.descriptors),
-            (PARAPHRASED.relations, grammar.relations),
+            (paraphrased.descriptors, grammar.descriptors),
+            (paraphrased.relations, grammar.relations),
+            (paraphrased.neighbours, grammar.neighbours),
+            (paraphrased.references, {k: (v,) for k, v in grammar.references.items()}),
         ):
-            for name, (phrases, _) in mine.items():
-                assert not set(phrases) & set(theirs[name][0]), name
-    probes = read_probes(PARAPHRASED_FILE)
+            for name, entry in mine.items():
+                phrases = entry if isinstance(entry[0], str) else entry[0]
+                assert not set(phrases) & set(theirs.get(name, ((),))[0]), name
+    probes = P.read_probes(file)
     assert len(probes) > 500 and {p.split for p in probes} == {"train", "dev"}
-    assert {p.kind.split("|")[1] for p in probes} == set(PARAPHRASED.relations)
+    assert {p.kind.split("|")[1] for p in probes} == set(paraphrased.relations)
+    if careful:  # the careful file's kinds of question, in other words
+        assert list(paraphrased.descriptors) == list(P.CAREFUL.descriptors)
+        plain = {p.instruction for p in P.read_probes(P.CAREFUL_FILE)}
+        assert not {p.instruction for p in probes} & plain
 
 
 @pytest.mark.slow

@@ -404,8 +404,9 @@ GRAMMARS = {
 
 
 def _rephrased(table: dict, phrasings: dict) -> dict:
-    """`table`'s entries named in `phrasings`, each with its phrasings replaced by those given."""
-    return {name: (phrases, table[name][1]) for name, phrases in phrasings.items()}
+    """`table`'s entries named in `phrasings`, in `table`'s order, each with its phrasings
+    replaced by those given."""
+    return {name: (phrasings[name], fn) for name, (_, fn) in table.items() if name in phrasings}
 
 
 PARAPHRASED = Grammar(
@@ -448,6 +449,78 @@ PARAPHRASED = Grammar(
 grammar holds: for `probes-paraphrased.jsonl`, which asks whether a model trained on templated
 sentences understands them phrased otherwise (as other people's probe sets will be). Never
 trained on."""
+
+
+def _steps(count: str) -> dict:
+    """Paraphrased relations `count` steps away on each side of the board ("one", "two")."""
+    units = ("step", "place") if count == "one" else ("steps", "places")
+    return {
+        side if count == "one" else f"{side}-2": tuple(f"{count} {unit} {words}" for unit in units)
+        for side, words in (
+            ("left", "to the left of"),
+            ("right", "to the right of"),
+            ("above", "above"),
+            ("below", "below"),
+        )
+    }
+
+
+_ROW_NAMES = {
+    "top-row": "the top row",
+    "bottom-row": "the bottom row",
+    "second-top-row": "the row second from the top",
+    "second-bottom-row": "the row second from the bottom",
+}
+CAREFUL_PARAPHRASED = Grammar(
+    descriptors=_rephrased(
+        CAREFUL.descriptors,
+        {
+            **{name: phrases for name, (phrases, _) in PARAPHRASED.descriptors.items()},
+            **{
+                f"{rank}-{edge}": (f"the block {rank} from the {edge}",)
+                for rank in ("third", "fourth")
+                for edge in ("left", "right", "top", "bottom")
+            },
+            **{
+                f"{side}-{row}": (f"the block at the {side} end of {words}",)
+                for side in ("left", "right")
+                for row, words in _ROW_NAMES.items()
+            },
+            **{
+                f"{v}-{h}-corner": (
+                    f"the block that is closest to the {v} {h} corner",
+                    f"the block at the {v} {h} corner",
+                )
+                for v in ("top", "bottom")
+                for h in ("left", "right")
+            },
+            "tallest-stack": ("the block at the top of the tallest tower", "the uppermost block"),
+        },
+    ),
+    relations=_rephrased(
+        CAREFUL.relations,
+        {
+            "on": PARAPHRASED.relations["on"][0],
+            **{  # the base paraphrases of left and right, then "one step"
+                side: PARAPHRASED.relations.get(side, ((),))[0] + phrases
+                for side, phrases in _steps("one").items()
+            },
+            **_steps("two"),
+        },
+    ),
+    templates=PARAPHRASED.templates,
+    careful=True,
+    neighbours={
+        "left-of": (("on the left side of", "that sits left of"), np.array([-1.0, 0.0, 0.0])),
+        "right-of": (("on the right side of", "that sits right of"), np.array([1.0, 0.0, 0.0])),
+        "above": (("that sits above",), np.array([0.0, 0.0, 1.0])),
+        "below": (("that sits below",), np.array([0.0, 0.0, -1.0])),
+        "under": (("supporting", "that holds up"), np.array([0.0, -1.0, 0.0])),
+    },
+    references={"tallest-stack": ("the tallest tower", "the highest tower")},
+)
+"""The careful grammar's kinds in phrasings and templates that no training grammar holds (as
+`PARAPHRASED` is to the base grammar): `probes-careful-paraphrased.jsonl`. Never trained on."""
 
 _ORDINALS = ("the second", "the third", "the 2nd", "the 3rd")
 

@@ -24,6 +24,7 @@ from blockmover.constants import BLOCK_LENGTH
 from blockmover.files import write_file
 from blockmover.grammar import (
     CAREFUL,
+    CAREFUL_PARAPHRASED,
     DESCRIPTORS,
     EXTENDED,
     GRAMMARS,
@@ -42,6 +43,8 @@ from blockmover.grammar import (
 __all__ = [
     "CAREFUL",
     "CAREFUL_FILE",
+    "CAREFUL_PARAPHRASED",
+    "CAREFUL_PARAPHRASED_FILE",
     "DESCRIPTORS",
     "EXTENDED",
     "GRAMMARS",
@@ -67,6 +70,9 @@ __all__ = [
 
 PARAPHRASED_FILE = Path(__file__).with_name("probes-paraphrased.jsonl")
 
+CAREFUL_PARAPHRASED_FILE = Path(__file__).with_name("probes-careful-paraphrased.jsonl")
+"""The careful probes' kinds in phrasings no training grammar holds (`CAREFUL_PARAPHRASED`)."""
+
 CAREFUL_FILE = Path(__file__).with_name("probes-careful.jsonl")
 """Probes of the careful grammar's kinds (`grammar.CAREFUL`: stack tops, corners, neighbours,
 two spaces), phrased as its training sentences are drawn, from another seed: on worlds a run
@@ -87,7 +93,8 @@ def build_probe_file(
 ) -> list[Probe]:
     """Rebuild a probe file from the train and dev scene files (never test): the shipped set by
     default, `PARAPHRASED_FILE` with `grammar=PARAPHRASED, canonical=False`, `CAREFUL_FILE` with
-    `grammar=CAREFUL, canonical=False, seed=1`."""
+    `grammar=CAREFUL, canonical=False, seed=1` (and `CAREFUL_PARAPHRASED_FILE` with
+    `grammar=CAREFUL_PARAPHRASED`)."""
     from blockmover.data import SPLIT_FILES, read_scenes
     from blockmover.download import data_file
 
@@ -148,3 +155,7 @@ if __name__ == "__main__":  # python -m blockmover.probes: rebuild the shipped f
     print(f"wrote {len(paraphrased)} probes to {PARAPHRASED_FILE}")
     careful = build_probe_file(CAREFUL_FILE, grammar=CAREFUL, canonical=False, seed=1)
     print(f"wrote {len(careful)} probes to {CAREFUL_FILE}")
+    careful_paraphrased = build_probe_file(
+        CAREFUL_PARAPHRASED_FILE, grammar=CAREFUL_PARAPHRASED, canonical=False, seed=1
+    )
+    print(f"wrote {len(careful_paraphrased)} probes to {CAREFUL_PARAPHRASED_FILE}")
