@@ -405,6 +405,27 @@ def test_probe_command_scores_a_probe_file_with_the_shipped_weights(tmp_path) ->
     assert both.exit_code == 2 and "not both" in both.output
 
 
+def test_probe_command_picks_each_shipped_file_by_its_flags(tmp_path, monkeypatch) -> None:
+    from typer.testing import CliRunner
+
+    from blockmover import probes as P
+    from blockmover.cli import app
+
+    names = ("SHIPPED", "PARAPHRASED_FILE", "CAREFUL_FILE", "CAREFUL_PARAPHRASED_FILE")
+    for n, name in enumerate(names):  # each file shortened to its first n + 1 dev probes
+        path = tmp_path / f"{name}.jsonl"
+        P.write_probes(
+            [p for p in P.read_probes(getattr(P, name)) if p.split == "dev"][: n + 1], path
+        )
+        monkeypatch.setattr(P, name, path)
+    for n, flags in enumerate(
+        ([], ["--paraphrased"], ["--careful"], ["--careful", "--paraphrased"])
+    ):
+        result = CliRunner().invoke(app, ["probe", *flags])
+        assert result.exit_code == 0, result.output
+        assert json.loads(result.output.strip().splitlines()[-1])["dev"]["n"] == n + 1, flags
+
+
 @pytest.mark.slow
 def test_predict_without_a_run_folder_scores_the_recorded_metrics_from_the_jsonl(
     data_dir, tmp_path

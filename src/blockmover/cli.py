@@ -520,6 +520,15 @@ def probe(
             "that no training grammar holds.",
         ),
     ] = False,
+    careful: Annotated[
+        bool,
+        typer.Option(
+            "--careful",
+            help="The careful probe set instead: stack tops, corners, the fourth block from an "
+            "edge, blocks named through a neighbour, one and two spaces on every side "
+            "(with --paraphrased, the same kinds in phrasings no training grammar holds).",
+        ),
+    ] = False,
     device: Device = None,
 ) -> None:
     """Score run(s) on the probe set: templated instructions with answers from the geometry.
@@ -528,13 +537,22 @@ def probe(
     rebuilds them); prints a table per split, then one JSON line.
     """
     with heavy_imports():
+        from blockmover import probes as shipped
         from blockmover.api import BlockMover
         from blockmover.evaluate import load_runs
-        from blockmover.probes import PARAPHRASED_FILE, SHIPPED, read_probes, score_probes
+        from blockmover.probes import read_probes, score_probes
 
-    if file is not None and paraphrased:
-        raise InputError("give --file or --paraphrased, not both")
-    path = file or (PARAPHRASED_FILE if paraphrased else SHIPPED)
+    if file is not None and (paraphrased or careful):
+        raise InputError("give --file or --paraphrased / --careful, not both")
+    path = (
+        file
+        or {
+            (False, False): shipped.SHIPPED,
+            (True, False): shipped.PARAPHRASED_FILE,
+            (False, True): shipped.CAREFUL_FILE,
+            (True, True): shipped.CAREFUL_PARAPHRASED_FILE,
+        }[paraphrased, careful]
+    )
     try:
         probes = read_probes(path)
     except (OSError, ValueError, TypeError) as e:
