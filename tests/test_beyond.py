@@ -578,3 +578,23 @@ def test_the_careful_grammar_reads_stack_tops_corners_neighbours_and_two_spaces(
     extended = GRAMMARS[SyntheticGrammar.EXTENDED]
     found = probes_of_world("train", "toy", 0, world, np.random.default_rng(0), True, extended)
     assert all(p.source != 1 for p in found)
+
+
+def test_a_core_share_keeps_the_extended_kinds_common_in_the_careful_grammar() -> None:
+    from blockmover.config import SyntheticGrammar
+    from blockmover.grammar import GRAMMARS, _is_core
+
+    rng = np.random.default_rng(4)
+    worlds = [
+        ("s", i, np.c_[rng.uniform(-5, 5, 8) * L, np.full(8, TABLE_Y), rng.uniform(-5, 5, 8) * L])
+        for i in range(6)
+    ]
+    careful = GRAMMARS[SyntheticGrammar.CAREFUL]
+    for core, low, high in ((0.5, 5, 5), (1.0, 10, 10)):
+        probes = build_probes({"train": worlds}, 10, 0, False, careful, core)
+        for i in range(len(worlds)):
+            mine = [p for p in probes if p.start == i]
+            assert len(mine) == 10
+            assert low <= sum(_is_core(p.kind) for p in mine) <= high
+    drawn = build_probes({"train": worlds}, 10, 0, False, careful)  # 0: alike from all kinds
+    assert sum(_is_core(p.kind) for p in drawn) < 0.4 * len(drawn)

@@ -62,15 +62,17 @@ def synthetic_examples(
     per_world: int,
     seed: int = 0,
     grammar: SyntheticGrammar = SyntheticGrammar.BASE,
+    core: float = 0.0,
 ) -> list[Example]:
     """Templated training examples (beyond the paper): `per_world` probes of `grammar` with drawn
-    phrasings in each distinct start state of `examples` (train worlds only), as data.Example."""
+    phrasings in each distinct start state of `examples` (train worlds only), as data.Example;
+    a `core` share of each world's drawn from the extended grammar's kinds (`build_probes`)."""
     worlds, seen = [], set()
     for ex in examples:
         if (ex.scene, ex.start) not in seen:
             seen.add((ex.scene, ex.start))
             worlds.append((ex.scene, ex.start, ex.world))
-    probes = build_probes({"train": worlds}, per_world, seed, False, GRAMMARS[grammar])
+    probes = build_probes({"train": worlds}, per_world, seed, False, GRAMMARS[grammar], core)
     return [
         Example(
             f"synthetic:{p.scene}",

@@ -310,6 +310,10 @@ class TrainConfig:
     mirror: float = 0.0
     synthetic: int = 0
     synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE
+    # The share of each world's templated instructions drawn from the extended grammar's kinds
+    # (its descriptors and relations, read as `synthetic_grammar` reads them), the rest from the
+    # other kinds; 0: drawn alike from all (`grammar.build_probes`).
+    synthetic_core: float = 0.0
     data: TrainData = TrainData.BLANK  # beyond the paper: the blank data, the labeled, or both
     labeled_per_epoch: int = 0  # labeled instructions drawn afresh each epoch (0: all of them)
     # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
@@ -395,6 +399,7 @@ RANGES: dict[str, Range] = {
     "train.threads": Range(0, 4096),  # 0: torch's default
     "train.mirror": Range(0, 1),
     "train.synthetic": Range(0, 1000),
+    "train.synthetic_core": Range(0, 1),
     "train.average_from": Range(0, 100_000),
     "train.labeled_per_epoch": Range(0, 10_000_000),
     "train.folds": Range(0, 28),  # the train split has 28 scenes

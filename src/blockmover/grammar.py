@@ -611,14 +611,24 @@ def probes_of_world(
         )
 
 
+def _is_core(kind: str) -> bool:
+    """Whether a probe kind is of the extended grammar's descriptors and relations."""
+    source, relation, reference = kind.split("|")
+    return {source, reference} <= EXTENDED.descriptors.keys() and relation in EXTENDED.relations
+
+
 def build_probes(
     split_worlds: dict[str, list[tuple[str, int, np.ndarray]]],
     per_world: int = 3,
     seed: int = 0,
     canonical: bool = True,
     grammar: Grammar = GRAMMARS[SyntheticGrammar.BASE],
+    core: float = 0.0,
 ) -> list[Probe]:
-    """`per_world` probes drawn from each world's candidates (in `grammar`), deterministically."""
+    """`per_world` probes drawn from each world's candidates (in `grammar`), deterministically.
+    With `core` > 0, round(core * per_world) of a world's are drawn from its candidates of the
+    extended grammar's kinds (`_is_core`) and the rest from the others, each part topped up from
+    the other where it has too few: a grammar of many more kinds keeps the common ones common."""
     if "test" in split_worlds:
         raise ValueError("probes are never built from test worlds")
     rng = np.random.default_rng(seed)
@@ -626,7 +636,19 @@ def build_probes(
     for split, worlds in split_worlds.items():
         for scene, start, world in worlds:
             candidates = list(probes_of_world(split, scene, start, world, rng, canonical, grammar))
-            if candidates:
-                pick = rng.choice(len(candidates), min(per_world, len(candidates)), replace=False)
-                probes += [candidates[i] for i in sorted(pick)]
+            if not candidates:
+                continue
+            n = min(per_world, len(candidates))
+            if core > 0:
+                is_core = np.array([_is_core(p.kind) for p in candidates])  # (C,)
+                groups = [np.flatnonzero(is_core), np.flatnonzero(~is_core)]
+                want = min(round(core * per_world), len(groups[0]))
+                want = max(want, n - len(groups[1]))  # top the core part up if the rest is short
+                pick = np.r_[
+                    rng.choice(groups[0], want, replace=False),
+                    rng.choice(groups[1], n - want, replace=False),
+                ]
+            else:
+                pick = rng.choice(len(candidates), n, replace=False)
+            probes += [candidates[i] for i in sorted(pick)]
     return probes

@@ -204,7 +204,10 @@ def _train(
     if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in blank train worlds
         blank = [ex for ex in train_examples if ex.labels is None]
         train_examples = train_examples + synthetic_examples(
-            blank, cfg.train.synthetic, grammar=cfg.train.synthetic_grammar
+            blank,
+            cfg.train.synthetic,
+            grammar=cfg.train.synthetic_grammar,
+            core=cfg.train.synthetic_core,
         )
     vocab = Vocab.build(
         vocabulary_texts(train_examples), cfg.train.vocab_min_count, cfg.model.label_spelling
