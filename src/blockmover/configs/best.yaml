@@ -1,7 +1,8 @@
 # Beyond the paper: the full model plus the levers that helped on dev and on the k-fold inside
 # train (docs/best.md, where every candidate's numbers are), trained on both halves of the Bisk
 # data: the blank sentences and, each epoch, 2,500 of the labeled half's single-block sentences,
-# its blocks reading their digit or logo labels (docs/labeled.md). Each key is one lever; all
+# its blocks reading their digit or logo labels (docs/labeled.md); its templated sentences read
+# as a careful reader reads (v6). Each key is one lever; all
 # are off in the paper's configs.
 name: best
 model:
@@ -14,7 +15,8 @@ loss:
   reference_weight: 1.0  # -log P(R in the blocks the target touches)
 train:
   mirror: 0.5  # left/right mirror augmentation
-  synthetic: 8  # templated instructions per blank train world
-  synthetic_grammar: extended  # drawn from the larger grammar: rows, third, above/below, more words
+  synthetic: 16  # templated instructions per blank train start state
+  synthetic_grammar: careful  # stack tops, corners, fourth, neighbours, two spaces (v6)
+  synthetic_core: 0.5  # half of them of the extended grammar's kinds: rows, third, above/below
   data: both  # the blank and the labeled training sentences; blank dev selects
   labeled_per_epoch: 2500  # labeled sentences drawn afresh each epoch
