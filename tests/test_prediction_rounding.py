@@ -6,7 +6,8 @@ weights, every source is the one the code before issue 30 (543c770) predicted an
 lies within 1e-4 m of its target there, on blank dev and test and on labeled dev.
 `tests/data/shipped-predictions-543c770.npz` holds those predictions, written by that commit's
 `blockmover.predict.predict` over whole splits (`make_batch` of the split, the shipped weights,
-each dataset's table height).
+each dataset's table height). New `best` weights are pinned by `scripts/pin_predictions.py`,
+which runs that commit's code on them (it rewrites the old weights' file exactly).
 """
 
 from __future__ import annotations
