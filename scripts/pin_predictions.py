@@ -56,14 +56,14 @@ def main(weights: Path) -> None:
     from blockmover.predict import predict
 
     runs = load_runs([])
-    arrays = {}
+    arrays: dict[str, np.ndarray] = {}
     for dataset, split in (("blank", "dev"), ("blank", "test"), ("labeled", "dev")):
         batch = make_batch(load_split(split, dataset=dataset), runs[0].vocab)
         table_y = LABELED_TABLE_Y if dataset == "labeled" else TABLE_Y
         found = predict(runs, batch, table_y=table_y)
         arrays[f"{dataset}-{split}-source"] = np.asarray(found.source, dtype=np.int16)
         arrays[f"{dataset}-{split}-target"] = np.asarray(found.target)
-    np.savez_compressed(OUT, **arrays)
+    np.savez_compressed(OUT, **arrays)  # type: ignore[arg-type]  # numpy stubs: names as allow_pickle
     print(f"wrote {OUT} from {tree}")
 
 
