@@ -51,6 +51,7 @@ __all__ = [
     "SyntheticGrammar",
     "TargetLoss",
     "TargetReadout",
+    "TargetDistance",
     "TrainConfig",
     "TrainData",
     "config_from_dict",
@@ -133,6 +134,14 @@ class TargetReadout(Choice):
     AUTO = "auto"  # the loss's own: expectation -> t_E, sampling -> r* + mu_o
     EXPECTATION = "expectation"  # t_E = E[R] + mu_o
     MOST_PROBABLE = "most-probable"  # r* + mu_o, r* the most probable reference block
+
+
+class TargetDistance(Choice):
+    """`loss.target_distance`: how far the expectation loss counts t_E from t_gt
+    (`losses.expectation_loss`; beyond the paper, which squares it)."""
+
+    SQUARED = "squared"  # the paper's L_exp = ||t_gt - t_E||^2
+    EUCLIDEAN = "euclidean"  # ||t_gt - t_E||, the distance the target mean reports
 
 
 class LastHiddenContext(Choice):
@@ -260,6 +269,9 @@ class ModelConfig:
     )
     block_offset: bool = False  # the offset MLP also reads each candidate reference block
     block_labels: bool = False  # a labeled block reads its label's words and where they occur
+    # each axis (x, y, z) of the target reads its own reference: a column of one block, a row of
+    # another (expectation loss only)
+    axis_references: bool = False
     label_spelling: LabelSpelling = LabelSpelling.EXACT  # block_labels only: what spells a label
     # last-hidden only (docs/deviations.md; docs/fidelity.md compares the two):
     last_hidden_context: LastHiddenContext = LastHiddenContext.TANH
@@ -282,6 +294,7 @@ class LossConfig:
     # the target touches (features.gold_references); 0 leaves R latent, as in the paper.
     reference_weight: float = 0.0
     readout: TargetReadout = TargetReadout.AUTO  # how the target is read (open in the paper)
+    target_distance: TargetDistance = TargetDistance.SQUARED  # the expectation loss's distance
 
 
 @dataclass
@@ -427,6 +440,11 @@ def check_ranges(cfg: Config, where: str | None = None) -> Config:
         raise ConfigError(
             f"{prefix}train.fold {cfg.train.fold} of train.folds {cfg.train.folds}: give folds "
             "0 (the paper's dev split) or 2 or more, and a fold from 0 to folds - 1"
+        )
+    if cfg.model.axis_references and cfg.loss.target != TargetLoss.EXPECTATION:
+        raise ConfigError(
+            f"{prefix}model.axis_references needs loss.target: expectation (sampling draws one "
+            "reference for the whole target); set one of them"
         )
     return cfg
 

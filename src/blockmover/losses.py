@@ -3,7 +3,8 @@
 - L_src = -log P(S = gold | I) (`loss.source: nll`), or, for the Bisk et al. (2016) baselines,
   the squared error between a regressed source position and the gold source block's
   (`loss.source: position`).
-- L_exp = ||t_gt - (E[R] + E[O])||^2, in block lengths.
+- L_exp = ||t_gt - (E[R] + E[O])||^2, in block lengths (or, beyond the paper, its square root:
+  `loss.target_distance`).
 - L_N (annealing) and L_smp = L_1: sample N (reference, offset) pairs, predict their average,
   and take the Euclidean distance to t_gt. It is minimised by REINFORCE over K groups of N pairs
   with a linear-regression baseline b = w^T s + c on the (detached) offset sentence vector s,
@@ -28,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from blockmover.config import LossConfig, SourceLoss, TargetLoss
+from blockmover.config import LossConfig, SourceLoss, TargetDistance, TargetLoss
 from blockmover.errors import ConfigError
 from blockmover.model.output import ModelOutput
 
@@ -92,9 +93,22 @@ def build_source_loss(
     return SOURCE_LOSSES[SourceLoss(name)]
 
 
-def expectation_loss(output: ModelOutput, target: torch.Tensor) -> torch.Tensor:
-    """Squared distance between t_gt (B, 3) and t_E, in block lengths, mean over the batch."""
-    return ((target - output.expected_target) ** 2).sum(-1).mean()
+EUCLIDEAN_EPS = 1e-6  # block lengths squared: keeps the distance's gradient finite at 0
+
+
+def expectation_loss(
+    output: ModelOutput,
+    target: torch.Tensor,
+    distance: TargetDistance = TargetDistance.SQUARED,
+) -> torch.Tensor:
+    """The distance between t_gt (B, 3) and t_E in block lengths, mean over the batch: squared,
+    the paper's L_exp, or (`loss.target_distance: euclidean`, beyond the paper) the distance
+    itself, which the target mean reports and whose minimiser under doubt is a median rather
+    than a mean (a prediction that commits to the likelier reading instead of splitting two)."""
+    squared = ((target - output.expected_target) ** 2).sum(-1)  # (B,)
+    if distance == TargetDistance.EUCLIDEAN:
+        return torch.sqrt(squared + EUCLIDEAN_EPS).mean()
+    return squared.mean()
 
 
 def sample_targets(
@@ -143,7 +157,8 @@ class Criterion(nn.Module):
     REINFORCE's surrogate whose gradient estimates grad L_N); the squared error of the
     REINFORCE baseline b = w^T s + c (0 under the expectation loss); total = the weighted sum
     with `weights` (source: `loss.source_weight`, target and baseline: 1); `target_distance` is
-    what the training log reports, not a loss.
+    what the training log reports, not a loss (under the squared expectation loss the root of
+    its mean, otherwise the mean distance).
 
     In eval mode (dev scoring) "target" is the value of the objective instead of the surrogate:
     L_exp itself, or L_N estimated by the samples, and "baseline" is 0, so "total" is the
@@ -201,11 +216,12 @@ class Criterion(nn.Module):
         """The "target", "baseline" and "target_distance" entries of one stage."""
         zero = target.new_zeros(())
         if stage.samples == 0:
-            loss = expectation_loss(output, target)
+            loss = expectation_loss(output, target, self.cfg.target_distance)
+            squared = self.cfg.target_distance == TargetDistance.SQUARED
             return {
                 "target": loss if self.training else loss.detach(),
                 "baseline": zero,
-                "target_distance": loss.detach().sqrt(),
+                "target_distance": loss.detach().sqrt() if squared else loss.detach(),
             }
         predicted, log_prob = sample_targets(
             output, self.cfg.samples, stage.samples, self.cfg.offset_std, generator

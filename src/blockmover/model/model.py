@@ -48,7 +48,11 @@ class SourceTargetModel(nn.Module):
     logits, since a block is not placed against itself; `block_offset` gives each candidate
     reference its own offset o_i = W_2 sigmoid(W_1 s + V c_i + a_1) + a_2, so that mu_o = E[o_R]
     and t_E = E[R + o_R], instead of one offset from the sentence alone; `block_labels` lets a
-    labeled block read its label's words and where the sentence spells them (`LabelEncoder`).
+    labeled block read its label's words and where the sentence spells them (`LabelEncoder`);
+    `axis_references` lets each axis d of the target read its own reference, P(R^d = b_i) ∝
+    exp(A_R(c_i, H) + w_d^T tanh(U [c_i; s] + a)), so that "in the column of X, a row above Y"
+    takes x from X and z from Y (`AxisReferences`; t_E,d = E[R^d + o_{R^d},d]). Its last layer
+    starts at zero: a new model starts as the one-reference model.
     """
 
     def __init__(self, cfg: ModelConfig, vocab_size: int):
@@ -79,7 +83,14 @@ class SourceTargetModel(nn.Module):
         self.labels: LabelEncoder | None = None
         if cfg.block_labels:
             self.labels = LabelEncoder(cfg.embedding_dim, cfg.hidden_dim, cfg.block_dim)
+        self.axis_references: AxisReferences | None = None
+        if cfg.axis_references:
+            self.axis_references = AxisReferences(
+                cfg.block_dim, self.sentence_dim, cfg.offset_hidden
+            )
         xavier_init(self)
+        if self.axis_references is not None:
+            self.axis_references.start_as_one()
 
     def forward(
         self,
@@ -116,14 +127,19 @@ class SourceTargetModel(nn.Module):
         if self.exclude_source and source_logits is not None and reference_logits is not None:
             not_source = 1.0 - torch.softmax(source_logits, -1).detach()  # (B, N)
             reference_logits = reference_logits + torch.log(not_source.clamp(min=1e-4))
+        axis_logits = None
+        if self.axis_references is not None and reference_logits is not None:
+            assert sentence is not None  # the reference role comes with the offset role
+            axis_logits = reference_logits[:, :, None] + self.axis_references(blocks, sentence)
         return ModelOutput(
             source_logits=source_logits,  # (B, N)
             reference_logits=reference_logits,  # (B, N)
-            offset_mean=self._offset(sentence, blocks, reference_logits),  # (B, 3)
+            offset_mean=self._offset(sentence, blocks, reference_logits, axis_logits),  # (B, 3)
             block_positions=world / BLOCK_LENGTH,  # (B, N, 3) block lengths
             offset_sentence=sentence,
             source_word_weights=attended.source_word_weights,
             reference_word_weights=attended.reference_word_weights,
+            axis_reference_logits=axis_logits,  # (B, N, 3) or None
         )
 
     def _offset(
@@ -131,14 +147,19 @@ class SourceTargetModel(nn.Module):
         sentence: torch.Tensor | None,
         blocks: torch.Tensor,
         reference_logits: torch.Tensor | None,
+        axis_logits: torch.Tensor | None = None,
     ) -> torch.Tensor | None:
-        """mu_o (B, 3): from the sentence alone (the paper), or E[o_R] (`block_offset`)."""
+        """mu_o (B, 3): from the sentence alone (the paper), or E[o_R] (`block_offset`), each
+        axis under its own reference with `axis_references`."""
         if sentence is None:
             return None
         if self.block_offset is None or reference_logits is None:
             return self.offset(sentence)  # (B, 3)
         inner = self.offset.hidden(sentence)[:, None, :] + self.block_offset(blocks)  # (B, N, H)
         per_block = self.offset.out(torch.sigmoid(inner))  # (B, N, 3): o_i
+        if axis_logits is not None:
+            axis_weights = torch.softmax(axis_logits, 1)  # (B, N, 3): P(R^d = b_i)
+            return torch.einsum("bnd,bnd->bd", axis_weights, per_block)  # (B, 3)
         weights = torch.softmax(reference_logits, -1)  # (B, N): P(R = b_i)
         return torch.einsum("bn,bnd->bd", weights, per_block)  # (B, 3)
 
@@ -181,6 +202,7 @@ class NonJointModel(nn.Module):
             offset_sentence=target.offset_sentence,
             source_word_weights=source.source_word_weights,
             reference_word_weights=target.reference_word_weights,
+            axis_reference_logits=target.axis_reference_logits,
         )
 
     def clip_groups(self) -> list[list[nn.Parameter]]:
@@ -192,6 +214,27 @@ class NonJointModel(nn.Module):
         """The two models, for choosing each one's epoch by its own task
         (`train.part_selection: separate`): the paper reports them as two rows of Table 1."""
         return {"source": self.source_model, "target": self.target_model}
+
+
+class AxisReferences(nn.Module):
+    """How each axis d's reference logit departs from the one reference's (B, N, 3):
+    w_d^T tanh(U [c_i; s] + a), from a block's vector c_i (which has read the words) and the
+    offset role's sentence vector s. Beyond the paper, whose R is one block for the whole
+    target; labeled sentences often place a block by two ("below 8 and in line with 6")."""
+
+    def __init__(self, block_dim: int, sentence_dim: int, hidden: int):
+        super().__init__()
+        self.hidden = nn.Linear(block_dim + sentence_dim, hidden)  # U, a
+        self.out = nn.Linear(hidden, 3, bias=False)  # w_x, w_y, w_z
+
+    def start_as_one(self) -> None:
+        """Zero the last layer: every axis starts on the one reference distribution."""
+        nn.init.zeros_(self.out.weight)
+
+    def forward(self, blocks: torch.Tensor, sentence: torch.Tensor) -> torch.Tensor:
+        """(B, N, C) blocks, (B, D_s) sentence -> (B, N, 3) logit departures."""
+        both = torch.cat([blocks, sentence[:, None, :].expand(-1, blocks.shape[1], -1)], -1)
+        return self.out(torch.tanh(self.hidden(both)))  # (B, N, 3)
 
 
 def _masked(scores: torch.Tensor | None, block_mask: torch.Tensor) -> torch.Tensor | None:

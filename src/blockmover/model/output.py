@@ -33,6 +33,9 @@ class ModelOutput:
     source_word_weights: torch.Tensor | None = None  # (B, N, L), dual attention only
     reference_word_weights: torch.Tensor | None = None
     source_position: torch.Tensor | None = None  # (B, 3): a regressed source position (baselines)
+    # (B, N, 3): P(R^d = b_i) of each target axis d before the softmax over blocks
+    # (`model.axis_references`); None: one reference for every axis
+    axis_reference_logits: torch.Tensor | None = None
 
     def need(self, name: str) -> torch.Tensor:
         """The field `name`, which must be present."""
@@ -58,9 +61,19 @@ class ModelOutput:
         return torch.softmax(self.need("reference_logits"), dim=-1)  # (B, N)
 
     @property
+    def axis_reference_probs(self) -> torch.Tensor:
+        """P(R^d = b_i) (B, N, 3), the reference each axis d of the target reads: the one
+        reference distribution on every axis unless the model has its own per axis."""
+        if self.axis_reference_logits is None:
+            return self.reference_probs[:, :, None].expand_as(self.block_positions)  # (B, N, 3)
+        return torch.softmax(self.axis_reference_logits, dim=1)  # (B, N, 3)
+
+    @property
     def expected_reference(self) -> torch.Tensor:
-        """E[R] = sum_i P(R = b_i) b_i: (B, 3)."""
-        return torch.einsum("bn,bnd->bd", self.reference_probs, self.block_positions)
+        """E[R] = sum_i P(R = b_i) b_i, axis by axis: (B, 3)."""
+        if self.axis_reference_logits is None:  # the paper's one product, its rounding kept
+            return torch.einsum("bn,bnd->bd", self.reference_probs, self.block_positions)
+        return torch.einsum("bnd,bnd->bd", self.axis_reference_probs, self.block_positions)
 
     @property
     def expected_target(self) -> torch.Tensor:
@@ -145,10 +158,11 @@ def expected_target(output: ModelOutput) -> torch.Tensor:
 
 
 def most_probable_reference_target(output: ModelOutput) -> torch.Tensor:
-    """The sampling model's prediction r* + mu_o, r* the most probable reference: (B, 3)."""
-    chosen = output.reference_probs.argmax(-1)  # (B,)
-    rows = torch.arange(len(chosen))
-    return output.block_positions[rows, chosen] + output.need("offset_mean")
+    """The sampling model's prediction r* + mu_o, r* the most probable reference: (B, 3); each
+    axis from its own most probable reference where the model has one per axis."""
+    chosen = output.axis_reference_probs.argmax(1, keepdim=True)  # (B, 1, 3)
+    reference = output.block_positions.gather(1, chosen)[:, 0]  # (B, 3)
+    return reference + output.need("offset_mean")
 
 
 TARGET_READOUTS: dict[TargetReadout, Callable[[ModelOutput], torch.Tensor]] = {
