@@ -25,6 +25,7 @@ from blockmover.config import (
     Selection,
     SourceLoss,
     SyntheticGrammar,
+    TargetDistance,
     TargetLoss,
     TargetReadout,
     config_from_dict,
@@ -35,7 +36,7 @@ from blockmover.config import (
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import collate
 from blockmover.features import FEATURE_SETS, gold_references
-from blockmover.losses import SOURCE_LOSSES, Criterion, Stage
+from blockmover.losses import SOURCE_LOSSES, TARGET_DISTANCES, Criterion, Stage
 from blockmover.model import MODELS, build_model
 from blockmover.model.attention import ATTENTION, LAST_HIDDEN_CONTEXTS
 from blockmover.model.output import LOSS_READOUTS, TARGET_READOUTS
@@ -62,6 +63,7 @@ def test_every_choice_has_its_registry_entry():
         AdamKernel: ADAM_KERNELS,
         SyntheticGrammar: GRAMMARS,
         LabelSpelling: SPELLINGS,
+        TargetDistance: TARGET_DISTANCES,
     }
     for kind, registry in registries.items():
         assert set(registry) == set(kind), kind.__name__

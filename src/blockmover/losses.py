@@ -95,6 +95,12 @@ def build_source_loss(
 
 EUCLIDEAN_EPS = 1e-6  # block lengths squared: keeps the distance's gradient finite at 0
 
+TARGET_DISTANCES: dict[TargetDistance, Callable[[torch.Tensor], torch.Tensor]] = {
+    TargetDistance.SQUARED: lambda squared: squared,
+    TargetDistance.EUCLIDEAN: lambda squared: torch.sqrt(squared + EUCLIDEAN_EPS),
+}
+"""`loss.target_distance` -> the expectation loss of one instruction from its squared error."""
+
 
 def expectation_loss(
     output: ModelOutput,
@@ -106,9 +112,7 @@ def expectation_loss(
     itself, which the target mean reports and whose minimiser under doubt is a median rather
     than a mean (a prediction that commits to the likelier reading instead of splitting two)."""
     squared = ((target - output.expected_target) ** 2).sum(-1)  # (B,)
-    if distance == TargetDistance.EUCLIDEAN:
-        return torch.sqrt(squared + EUCLIDEAN_EPS).mean()
-    return squared.mean()
+    return TARGET_DISTANCES[TargetDistance(distance)](squared).mean()
 
 
 def sample_targets(
