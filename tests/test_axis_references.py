@@ -61,7 +61,8 @@ def test_a_new_model_starts_as_the_one_reference_model():
     offset and target are the one-reference model's."""
     vocab, batch = toy_batch(size=3, blocks=6, labeled=True)
     axes = build_model(tiny_config("labeled", AXES).model, len(vocab)).eval()
-    one = build_model(tiny_config("labeled").model, len(vocab)).eval()
+    one_reference = tiny_config("labeled", ["model.axis_references=false"])
+    one = build_model(one_reference.model, len(vocab)).eval()
     shared = {k: v for k, v in axes.state_dict().items() if not k.startswith("axis_references")}
     one.load_state_dict(shared)
     out, base = forward(axes, batch), forward(one, batch)

@@ -132,6 +132,10 @@ def test_gradient_reaches_every_parameter(name):
     cfg = tiny_config(name)
     vocab, batch = toy_batch(size=4, blocks=5, labeled=cfg.model.block_labels)
     model = build_model(cfg.model, len(vocab))
+    if getattr(model, "axis_references", None) is not None:
+        # Its last layer starts at zero and so passes the layer before it no gradient at the
+        # first step (test_axis_references); a step later it is not zero, as here.
+        torch.nn.init.normal_(model.axis_references.out.weight, std=0.1)
     criterion = Criterion(cfg.loss, model.sentence_dim)
     stage = Stage(3 if cfg.loss.target == TargetLoss.SAMPLING else 0)
     gold = gold_references(batch.world, batch.target, batch.source, batch.block_mask)
