@@ -49,9 +49,9 @@ __all__ = [
     "Selection",
     "SourceLoss",
     "SyntheticGrammar",
+    "TargetDistance",
     "TargetLoss",
     "TargetReadout",
-    "TargetDistance",
     "TrainConfig",
     "TrainData",
     "config_from_dict",
@@ -269,10 +269,10 @@ class ModelConfig:
     )
     block_offset: bool = False  # the offset MLP also reads each candidate reference block
     block_labels: bool = False  # a labeled block reads its label's words and where they occur
+    label_spelling: LabelSpelling = LabelSpelling.EXACT  # block_labels only: what spells a label
     # each axis (x, y, z) of the target reads its own reference: a column of one block, a row of
     # another (expectation loss only)
     axis_references: bool = False
-    label_spelling: LabelSpelling = LabelSpelling.EXACT  # block_labels only: what spells a label
     # last-hidden only (docs/deviations.md; docs/fidelity.md compares the two):
     last_hidden_context: LastHiddenContext = LastHiddenContext.TANH
 
