@@ -26,8 +26,9 @@ import blockmover
 from blockmover.constants import LABELED_TABLE_Y, TABLE_Y
 
 OUT = Path(__file__).resolve().parents[1] / "tests" / "data" / "shipped-predictions-543c770.npz"
-NEWER_TRAIN_KEYS = ("synthetic_core",)  # training only: dropped
-NEWER_MODEL_KEYS = {"label_spelling": "exact"}  # dropped when at the value the old code has
+NEWER_TRAIN_KEYS = {"train": ("synthetic_core",), "loss": ("target_distance",)}  # dropped
+# dropped when at the value the old code has
+NEWER_MODEL_KEYS = {"label_spelling": "exact", "axis_references": False}
 
 
 def _old_weights(source: Path, target: Path) -> None:
@@ -35,8 +36,9 @@ def _old_weights(source: Path, target: Path) -> None:
         metadata = f.metadata()
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     config = json.loads(metadata["config"])
-    for key in NEWER_TRAIN_KEYS:
-        config["train"].pop(key, None)
+    for section, keys in NEWER_TRAIN_KEYS.items():
+        for key in keys:
+            config[section].pop(key, None)
     config["train"]["synthetic_grammar"] = "extended"  # training only
     for key, old in NEWER_MODEL_KEYS.items():
         if config["model"].pop(key, old) != old:
