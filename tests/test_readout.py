@@ -16,7 +16,7 @@ import blockmover
 from blockmover.api import BlockMover, DictPredictor
 from blockmover.cli import app
 from blockmover.constants import BLOCK_LENGTH as S
-from blockmover.constants import TABLE_Y
+from blockmover.constants import LABELED_GRID, TABLE_Y
 from blockmover.data import Vocab
 from blockmover.errors import InputError
 from blockmover.model import build_model
@@ -139,7 +139,7 @@ def test_server_passes_the_readout_and_answers_the_placed_target(fake_predictor)
     bad = client.post("/api/predict", json={"world": WORLD, "instruction": "x", "readout": "mode"})
     assert bad.status_code == 422 and "readout" in bad.json()["error"]
     health = client.get("/api/health").json()
-    assert health["readouts"] == ["expectation", "most-probable"]
+    assert health["readouts"] == ["expectation", "most-probable", "grid"]
 
 
 def test_server_with_a_model_reads_the_target_as_asked() -> None:
@@ -152,3 +152,19 @@ def test_server_with_a_model_reads_the_target_as_asked() -> None:
     expected = [WORLD[answer["reference"]][k] + answer["offset"][k] for k in range(3)]
     assert answer["target"] == pytest.approx(expected, abs=1e-5)
     assert answer["placed_target"][1] in (pytest.approx(TABLE_Y), pytest.approx(TABLE_Y + S))
+
+
+def test_grid_readout_is_the_expectation_on_the_labeled_lattice() -> None:
+    predictor = DictPredictor(_tiny("auto"))
+    client = TestClient(create_app(predictor), base_url="http://localhost")
+    body = {"world": WORLD, "instruction": "move the left block"}
+    mean = client.post("/api/predict", json=body | {"readout": "expectation"}).json()
+    grid = client.post("/api/predict", json=body | {"readout": "grid"}).json()
+    assert grid["readout"] == "grid" and grid["target_mode"] == "expectation"
+    assert grid["source"] == mean["source"] and grid["offset"] == mean["offset"]
+    for axis in (0, 2):  # x and z: the lattice point nearest t_E
+        steps = grid["target"][axis] / LABELED_GRID
+        assert steps == pytest.approx(round(steps), abs=1e-4)
+        assert abs(grid["target"][axis] - mean["target"][axis]) <= LABELED_GRID / 2 + 1e-6
+        assert steps == pytest.approx(round(mean["target"][axis] / LABELED_GRID), abs=1e-4)
+    assert grid["target"][1] == pytest.approx(mean["target"][1], abs=1e-6)  # y stays t_E's

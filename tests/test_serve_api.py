@@ -306,7 +306,7 @@ def test_health(client: TestClient) -> None:
         "block_length": BLOCK_LENGTH,
         "table_y": TABLE_Y,
         "board_half_extent": BOARD_HALF_EXTENT,
-        "readouts": ["expectation", "most-probable"],
+        "readouts": ["expectation", "most-probable", "grid"],
         "readout": "expectation",  # the predictor's own
         "scenes_note": "",
     }

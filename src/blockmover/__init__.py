@@ -9,8 +9,8 @@ __version__ = "0.1.0"
 
 def load(run_dirs=None, device="cpu", readout=None):  # noqa: ANN001, ANN201 - typed in api.load
     """A trained run folder (or a list of them: their ensemble) -> `blockmover.api.BlockMover`;
-    with none, the `best` weights shipped inside the package. `readout`: `expectation` or
-    `most-probable` reads the target that way; None, the run's own."""
+    with none, the `best` weights shipped inside the package. `readout`: `expectation`,
+    `most-probable` or `grid` reads the target that way; None, the run's own."""
     from blockmover.api import load as _load
 
     return _load(run_dirs, device, readout)

@@ -11,8 +11,9 @@ logos); a model trained with `model.block_labels` reads them, any other reads ev
 
 `target` is the model's raw target; `placed_target` is where a block can actually go, the nearest
 pose resting on the table or on a block (`blockmover.placement`). `load(..., readout=...)` (or
-`predict(..., readout=...)`) reads the target by `expectation` (E[R] + mu_o) or `most-probable`
-(r* + mu_o, against the one reference the model believes most) instead of the run's own.
+`predict(..., readout=...)`) reads the target by `expectation` (E[R] + mu_o), `most-probable`
+(r* + mu_o, against the one reference the model believes most) or `grid` (E[R] + mu_o on the
+labeled data's lattice) instead of the run's own.
 """
 
 from __future__ import annotations
@@ -55,7 +56,9 @@ class Result:
     labels: list[str] | None = None  # the blocks' labels as given (None: blank blocks)
     source_word_weights: list[float] | None = None  # dual attention: a_{source, t} over words
     reference_word_weights: list[float] | None = None
-    readout: str = TargetReadout.EXPECTATION.value  # the read-out used: expectation, most-probable
+    readout: str = (
+        TargetReadout.EXPECTATION.value
+    )  # the read-out used: expectation, most-probable, grid
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -68,13 +71,15 @@ def check_world(world: object) -> np.ndarray:
 
 
 def _target_mode(readout: TargetReadout) -> str:
-    return "expectation" if readout == TargetReadout.EXPECTATION else "sampling"
+    return (
+        "sampling" if readout == TargetReadout.MOST_PROBABLE else "expectation"
+    )  # grid: t_E snapped
 
 
 class BlockMover:
     """One trained run, or the mean ensemble of several.
 
-    `readout` (`expectation` or `most-probable`) reads every member's target that way; None
+    `readout` (`expectation`, `most-probable` or `grid`) reads every member's target that way; None
     keeps each run's own (`loss.readout`). `table_y` is the height of a block on the table, in
     metres, which placement rests blocks on. `labeled`, if given, loads the members that read
     worlds whose blocks carry labels (the shipped `labeled` weights); it is called on the first
@@ -250,7 +255,7 @@ def load(
     """A trained run folder (or several, for their ensemble), ready to predict; with none, the
     weights shipped inside the package: `best` for blank worlds and, for worlds whose blocks
     carry labels, `labeled` (`predict.SHIPPED_WEIGHTS`; loaded on the first such world).
-    `readout`: `expectation` or `most-probable` to read the target that way, None for the run's
+    `readout`: `expectation`, `most-probable` or `grid` to read the target that way, None for the run's
     own (`loss.readout`)."""
     if isinstance(run_dirs, (str, Path)):
         run_dirs = [run_dirs]

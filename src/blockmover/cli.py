@@ -96,8 +96,9 @@ Readout = Annotated[
     str | None,
     typer.Option(
         "--readout",
-        help="How the target is read: expectation (E[R] + mu_o) or most-probable (the most "
-        "probable reference + mu_o). Default: each run's own (its loss.readout).",
+        help="How the target is read: expectation (E[R] + mu_o), most-probable (the most "
+        "probable reference + mu_o) or grid (E[R] + mu_o snapped to the lattice of 1/6 m that "
+        "the labeled data's targets lie on). Default: each run's own (its loss.readout).",
     ),
 ]
 RunDirs = Annotated[

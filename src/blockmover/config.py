@@ -134,6 +134,7 @@ class TargetReadout(Choice):
     AUTO = "auto"  # the loss's own: expectation -> t_E, sampling -> r* + mu_o
     EXPECTATION = "expectation"  # t_E = E[R] + mu_o
     MOST_PROBABLE = "most-probable"  # r* + mu_o, r* the most probable reference block
+    GRID = "grid"  # ours: t_E with x and z snapped to the labeled data's lattice (LABELED_GRID)
 
 
 class TargetDistance(Choice):

@@ -15,6 +15,11 @@ TABLE_Y = BLOCK_LENGTH / 2
 LABELED_TABLE_Y = 0.1
 """Metres: the height y of a block of the labeled data (digits, logos) on its table."""
 
+LABELED_GRID = 1 / 6
+"""Metres: the lattice the labeled data's targets lie on. Every single-block move of its train and
+dev files ends with x and z a multiple of this (the finished digit or logo stands on it; the
+blocks not yet moved stand anywhere). The `grid` read-out snaps to it."""
+
 BOARD_HALF_EXTENT = 1.0
 """Metres, centre to edge: the board is |x|, |z| <= this (block centres in the data stay within
 0.80). The corner and edge features use it (`model.board_half_extent`), and so do the pictures."""

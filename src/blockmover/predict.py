@@ -210,13 +210,13 @@ class Prediction:
     reference_word_weights: np.ndarray | None = None  # (B, L) for the predicted reference
 
 
-READOUTS = (TargetReadout.EXPECTATION.value, TargetReadout.MOST_PROBABLE.value)
+READOUTS = tuple(readout.value for readout in TargetReadout if readout != TargetReadout.AUTO)
 """The read-outs a prediction may ask for instead of the run's own."""
 
 
 def readout_choice(readout: str | TargetReadout | None) -> TargetReadout | None:
     """A read-out asked for at prediction time, checked: None (each run's own `loss.readout`),
-    `expectation` or `most-probable`; anything else is an InputError naming them."""
+    `expectation`, `most-probable` or `grid`; anything else is an InputError naming them."""
     if readout is None:
         return None
     if str(readout) not in READOUTS:
@@ -262,8 +262,8 @@ def predict(
 
     Probabilities and offsets are averaged over members; the target is the members' mean, or with
     `combine="median"` their elementwise median (the mean of the two middle values for an even
-    number of members). Each member's target is read by `readout` (`expectation` or
-    `most-probable`; None: its run's own). The placed target stands in the batch's world without
+    number of members). Each member's target is read by `readout` (`expectation`,
+    `most-probable` or `grid`; None: its run's own). The placed target stands in the batch's world without
     the predicted source, on a table at height `table_y` (metres).
     """
     if not members:

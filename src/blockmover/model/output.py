@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from blockmover.config import LossConfig, TargetLoss, TargetReadout
+from blockmover.constants import BLOCK_LENGTH, LABELED_GRID
 
 if TYPE_CHECKING:
     from blockmover.data import Batch
@@ -165,9 +166,25 @@ def most_probable_reference_target(output: ModelOutput) -> torch.Tensor:
     return reference + output.need("offset_mean")
 
 
+def grid_target(output: ModelOutput) -> torch.Tensor:
+    """t_E with x and z moved to the nearest point of the labeled data's lattice: (B, 3).
+
+    Beyond the paper, and meant for labeled worlds: every target of the labeled data's single-block
+    moves lies on the lattice of `constants.LABELED_GRID` (1/6 m, 1.09 block lengths), so where
+    t_E is within half a step of the gold target on both axes the snapped target is exact, and
+    where it is not, the snap moves it by at most 0.77 block lengths. y stays t_E's. Blank worlds
+    have no lattice: there it only rounds. An ensemble combines its members' snapped targets, so
+    their mean need not lie on the lattice."""
+    target = output.expected_target  # (B, 3)
+    step = LABELED_GRID / BLOCK_LENGTH  # block lengths
+    snapped = torch.round(target / step) * step  # (B, 3)
+    return torch.stack([snapped[:, 0], target[:, 1], snapped[:, 2]], dim=1)  # (B, 3)
+
+
 TARGET_READOUTS: dict[TargetReadout, Callable[[ModelOutput], torch.Tensor]] = {
     TargetReadout.EXPECTATION: expected_target,
     TargetReadout.MOST_PROBABLE: most_probable_reference_target,
+    TargetReadout.GRID: grid_target,
 }
 """`loss.readout` -> how the target is read from a model's output (section "Inference");
 `auto` is the loss's own read-out (`LOSS_READOUTS`)."""

@@ -11,8 +11,8 @@ Routes:
 - ``GET /api/scenes/{split}/{index}``: one example ``{"id", "world", "instruction",
   "true_source", "true_target", "split", "index"}``.
 - ``POST /api/predict`` with a `PredictRequest`: a `PredictResponse`, with the raw ``target``
-  and the ``placed_target`` beside it; the request's optional ``readout`` (``expectation`` or
-  ``most-probable``) chooses how the target is read.
+  and the ``placed_target`` beside it; the request's optional ``readout`` (``expectation``,
+  ``most-probable`` or ``grid``) chooses how the target is read.
 
 Every error answer is JSON ``{"error": "<readable message>"}``, and the OpenAPI schema
 (``/openapi.json``) lists each of them. FastAPI's defaults would answer 422 to most of these; the
@@ -96,7 +96,7 @@ class Predictor(Protocol):
         """Return plain JSON types with at least `PredictResponse`'s fields; may raise
         ``ValueError`` with a message for the user. A request with block labels calls it with
         the keyword ``labels`` too, one that names a read-out with ``readout``
-        (``"expectation"`` or ``"most-probable"``)."""
+        (``"expectation"``, ``"most-probable"`` or ``"grid"``)."""
         ...
 
 

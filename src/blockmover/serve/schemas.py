@@ -102,9 +102,9 @@ def _check_instruction(instruction: str) -> str:
     return instruction
 
 
-Readout = Literal["expectation", "most-probable"]
-"""How the target is read (`blockmover.predict.READOUTS`): E[R] + mu_o, or the most probable
-reference + mu_o."""
+Readout = Literal["expectation", "most-probable", "grid"]
+"""How the target is read (`blockmover.predict.READOUTS`): E[R] + mu_o, the most probable
+reference + mu_o, or E[R] + mu_o snapped to the labeled data's lattice."""
 
 
 class PredictRequest(BaseModel):
