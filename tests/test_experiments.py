@@ -51,7 +51,7 @@ def test_compare_runs_is_b_minus_a_paired_by_seed(monkeypatch) -> None:
         "B-0": _scored([1, 1, 1, 1, 0, 1], [1, 1, 1, 1, 1, 1], moves),
         "B-1": _scored([1, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 2], moves),
     }
-    monkeypatch.setattr(compare, "run_errors", lambda run, split, data_dir=None, dataset="blank": runs[run])  # fmt: skip
+    monkeypatch.setattr(compare, "run_errors", lambda run, split, data_dir=None, dataset="blank", readout=None: runs[run])  # fmt: skip
     monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1, 0, 1, 0], bool))
     report = compare.compare_runs("A", "B", "dev", [0, 1])
     source, target = report["b_minus_a"]["source_acc"], report["b_minus_a"]["target_mean"]
@@ -71,7 +71,7 @@ def test_compare_on_the_labeled_data_scores_its_split(monkeypatch) -> None:
     moves = [("7_num0", 0), ("7_num0", 1), ("9_logo3", 0)]
     asked = []
 
-    def run_errors(run, split, data_dir=None, dataset="blank"):
+    def run_errors(run, split, data_dir=None, dataset="blank", readout=None):
         asked.append((run, split, dataset))
         return _scored([1, 1, 0] if run.startswith("B") else [1, 0, 0], [1, 1, 1], moves)
 
@@ -83,6 +83,32 @@ def test_compare_on_the_labeled_data_scores_its_split(monkeypatch) -> None:
         1 / 3
     )
     assert compare.summary(report)[0].startswith("labeled dev; seeds 0")
+
+
+def test_compare_reads_one_run_two_ways(monkeypatch) -> None:
+    moves = [("7_num0", 0), ("7_num0", 1), ("9_logo3", 0)]
+    asked = []
+
+    def run_errors(run, split, data_dir=None, dataset="blank", readout=None):
+        asked.append((run, readout))
+        return _scored([1, 1, 0], [0.5, 1.0, 2.0] if readout == "grid" else [1, 1, 2], moves)
+
+    monkeypatch.setattr(compare, "run_errors", run_errors)
+    monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1], bool))
+    report = compare.compare_runs("F", "F", "dev", [0], dataset="labeled", readouts=(None, "grid"))
+    assert asked == [("F-0", None), ("F-0", "grid")]
+    assert report["F"]["target_mean"][0] == pytest.approx(4 / 3)
+    assert report["F (grid)"]["target_mean"][0] == pytest.approx(3.5 / 3)
+    assert report["b_minus_a"]["source_acc"][0] == 0  # a read-out leaves the source
+    assert report["b_minus_a"]["target_mean"][0] == pytest.approx(-0.5 / 3)
+    assert "F (grid): source acc" in compare.summary(report)[2]
+
+
+def test_compare_checks_the_readouts_it_is_given() -> None:
+    result = CliRunner().invoke(app, ["compare", "A", "B", "--readout", "mode"])
+    assert result.exit_code == 2 and "read-out cannot be 'mode'" in result.output
+    result = CliRunner().invoke(app, ["compare", "A", "B", "--readout", "grid", "--probes"])
+    assert result.exit_code == 2 and "drop --probes" in result.output
 
 
 def test_compare_refuses_labeled_folds() -> None:

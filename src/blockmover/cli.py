@@ -849,6 +849,20 @@ def compare_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     data_dir: DataDir = None,
     dataset: Dataset = "blank",
+    readout: Annotated[
+        str | None,
+        typer.Option(
+            "--readout",
+            help="Read B's targets by this read-out (expectation, most-probable or grid) "
+            "instead of its runs' own; with the same prefix for A and B, one run read two ways.",
+        ),
+    ] = None,
+    baseline_readout: Annotated[
+        str | None,
+        typer.Option(
+            "--baseline-readout", help="Read A's targets by this read-out (as --readout)."
+        ),
+    ] = None,
 ) -> None:
     """Seed-paired comparison of runs B against runs A, with bootstrap intervals.
 
@@ -862,6 +876,7 @@ def compare_command(
     with heavy_imports():
         from blockmover.experiments import compare
         from blockmover.experiments.kfold import seeds_of
+        from blockmover.predict import readout_choice
 
     chosen = seeds_of(seeds)
     if curves:
@@ -874,12 +889,16 @@ def compare_command(
     _check_dataset(dataset)
     if dataset != "blank" and (folds or probes or probe_file is not None):
         raise InputError("--dataset labeled compares on a labeled split: drop --folds and --probes")
+    readouts = (readout_choice(baseline_readout), readout_choice(readout))
+    if any(readouts) and (probes or probe_file is not None):
+        raise InputError("--readout and --baseline-readout compare on a split: drop --probes")
     if probes or probe_file is not None:
         from blockmover.probes import SHIPPED
 
         report = compare.compare_probes(a, b, chosen, folds, probe_file or SHIPPED, data_dir)
     else:
-        report = compare.compare_runs(a, b, split, chosen, folds, data_dir, dataset)
+        asked = (baseline_readout, readout)  # checked above
+        report = compare.compare_runs(a, b, split, chosen, folds, data_dir, dataset, asked)
     if as_json:
         typer.echo(json.dumps(report, indent=1))
     else:

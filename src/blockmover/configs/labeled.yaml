@@ -13,6 +13,7 @@ model:
 loss:
   reference_weight: 1.0  # -log P(R in the blocks the target touches)
   target_distance: euclidean  # the expectation loss is the distance the target mean reports
+  readout: grid  # t_E on the lattice of 1/6 m every labeled target lies on
 train:
   epochs: 12  # 11,871 sentences an epoch
   mirror: 0.5  # left/right mirror augmentation

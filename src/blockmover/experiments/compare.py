@@ -82,29 +82,40 @@ def compare_runs(
     folds: int = 0,
     data_dir: str | Path | None = None,
     dataset: str = "blank",
+    readouts: tuple[str | None, str | None] = (None, None),
 ) -> dict[str, Any]:
     """Runs `A-S` against `B-S` on `split` of `dataset` (with `folds`, `A-foldF-S` on their
     held-out folds of blank train):
     each side's mean ± std over seeds, B - A with intervals over moves (`b_minus_a`) and over
     scenes (`b_minus_a_scene_interval`), and the target mean split by whether the target
-    touches a block."""
+    touches a block. `readouts` reads A's and B's targets by a read-out other than their runs'
+    own (None: the run's own), so that one run read two ways is a pair of arms; a side read so
+    is named `PREFIX (READOUT)` in the report."""
     seeds = list(seeds)
+    sides = (("a", a, readouts[0]), ("b", b, readouts[1]))
     if folds:
         split = "heldout"
         scored = {
             side: [
                 concatenated(
-                    [run_errors(f"{prefix}-fold{f}-{s}", "heldout", data_dir) for f in range(folds)]
+                    [
+                        run_errors(f"{prefix}-fold{f}-{s}", "heldout", data_dir, readout=readout)
+                        for f in range(folds)
+                    ]
                 )
                 for s in seeds
             ]
-            for side, prefix in (("a", a), ("b", b))
+            for side, prefix, readout in sides
         }
     else:
         scored = {
-            side: [run_errors(f"{prefix}-{s}", split, data_dir, dataset=dataset) for s in seeds]
-            for side, prefix in (("a", a), ("b", b))
+            side: [
+                run_errors(f"{prefix}-{s}", split, data_dir, dataset=dataset, readout=readout)
+                for s in seeds
+            ]
+            for side, prefix, readout in sides
         }
+    a, b = (f"{prefix} ({readout})" if readout else prefix for _, prefix, readout in sides)
     moves = scored["a"][0].moves
     if not all(r.moves == moves for side in scored.values() for r in side):
         raise ValueError("the runs were scored on different examples")
