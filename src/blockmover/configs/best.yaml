@@ -2,7 +2,8 @@
 # train (docs/best.md, where every candidate's numbers are), trained on both halves of the Bisk
 # data: the blank sentences and, each epoch, 2,500 of the labeled half's single-block sentences,
 # its blocks reading their digit or logo labels (docs/labeled.md); its templated sentences read
-# as a careful reader reads (v6). Each key is one lever; all
+# as a careful reader reads (v6); each target axis reading its own reference block, trained on
+# the distance itself, its weights averaged over epochs (v7). Each key is one lever; all
 # are off in the paper's configs.
 name: best
 model:
@@ -11,8 +12,10 @@ model:
   exclude_source: true  # the reference is another block than the source
   block_offset: true  # each candidate reference has its own offset
   block_labels: true  # a labeled block reads its label's words and where the sentence spells them
+  axis_references: true  # each axis of the target reads its own reference (v7)
 loss:
   reference_weight: 1.0  # -log P(R in the blocks the target touches)
+  target_distance: euclidean  # the expectation loss is the distance the target mean reports (v7)
 train:
   mirror: 0.5  # left/right mirror augmentation
   synthetic: 16  # templated instructions per blank train start state
@@ -20,3 +23,4 @@ train:
   synthetic_core: 0.5  # half of them of the extended grammar's kinds: rows, third, above/below
   data: both  # the blank and the labeled training sentences; blank dev selects
   labeled_per_epoch: 2500  # labeled sentences drawn afresh each epoch
+  average_from: 5  # from the 5th epoch on, the running mean of the end-of-epoch weights (v7)
