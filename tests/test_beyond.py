@@ -326,6 +326,24 @@ def test_paraphrased_probes_ask_in_words_no_training_grammar_has(careful: bool) 
         assert not {p.instruction for p in probes} & plain
 
 
+@pytest.mark.parametrize("name", ["best", "labeled"])
+def test_shipped_weights_hold_the_config_of_their_name(name: str) -> None:
+    """Each shipped weights file was trained with the config it is named after, as
+    scripts/ship_weights.py checks when it ships them (name, seed and thread count aside): a
+    config changed without shipping new weights fails here."""
+    from blockmover.checkpoint import load_weights
+    from blockmover.config import config_from_dict, config_to_dict, load_config
+    from blockmover.predict import BEST, shipped_run
+
+    shipped = load_weights(shipped_run("blank" if name == "best" else "labeled") / BEST)[1]
+
+    def comparable(values: dict) -> dict:
+        return {**values, "name": None, "seed": None, "train": {**values["train"], "threads": None}}
+
+    config = config_to_dict(config_from_dict(shipped["config"]))
+    assert comparable(config) == comparable(config_to_dict(load_config(name)))
+
+
 @pytest.mark.slow
 def test_shipped_weights_reproduce_their_recorded_dev_metrics(data_dir) -> None:
     from blockmover.checkpoint import load_weights

@@ -284,7 +284,7 @@ def test_placed_block_is_drawn_and_the_readout_switch_is_sent(page) -> None:
     # The switch offers the server's own read-out first, then each one; changing it predicts
     # again with the read-out named in the request.
     options = page.locator("#readout option").all_inner_texts()
-    assert options == ["default (expectation)", "expectation", "most-probable"]
+    assert options == ["default (expectation)", "expectation", "most-probable", "grid"]
     page.select_option("#readout", "most-probable")
     expect(page.locator("#result")).to_contain_text("most-probable")
 
