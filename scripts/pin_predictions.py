@@ -1,11 +1,13 @@
-"""Write `tests/data/shipped-predictions-543c770.npz`: the shipped `best` weights' predictions
-by the code before the prediction speed work (commit 543c770), which
-`tests/test_prediction_rounding.py` holds every later prediction path to.
+"""Write `tests/data/shipped-predictions-543c770.npz`: the pinned weights' predictions by the
+code before the prediction speed work (commit 543c770), which
+`tests/test_prediction_rounding.py` holds every later prediction path to. The pinned weights are
+`best` v6's (`tests/data/best-v6/`); weights that code cannot read (per-axis references) are
+refused.
 
-Run it with that commit's package first on the path, after shipping new `best` weights:
+Run it with that commit's package first on the path:
 
     git worktree add /tmp/w543 543c770
-    PYTHONPATH=/tmp/w543/src python scripts/pin_predictions.py src/blockmover/weights/best/best.safetensors
+    PYTHONPATH=/tmp/w543/src python scripts/pin_predictions.py tests/data/best-v6/best.safetensors
 
 The weights are copied into that tree with the config keys it predates dropped (or, for the
 templated-sentence grammar, set to one it knows): they train, never predict.

@@ -1,13 +1,14 @@
 """Prediction may round differently than before, but never answer differently (issue 30).
 
 The faster prediction paths (the convolutions fused into one product, the placement rewrite, the
-relation layer's batched products) may change float rounding, and nothing more: with the shipped
+relation layer's batched products) may change float rounding, and nothing more: with the pinned
 weights, every source is the one the code before issue 30 (543c770) predicted and every target
 lies within 1e-4 m of its target there, on blank dev and test and on labeled dev.
 `tests/data/shipped-predictions-543c770.npz` holds those predictions, written by that commit's
-`blockmover.predict.predict` over whole splits (`make_batch` of the split, the shipped weights,
-each dataset's table height). New `best` weights are pinned by `scripts/pin_predictions.py`,
-which runs that commit's code on them (it rewrites the old weights' file exactly).
+`blockmover.predict.predict` over whole splits (`make_batch` of the split, the weights, each
+dataset's table height) by `scripts/pin_predictions.py`. The pinned weights are `best` v6's,
+kept in `tests/data/best-v6/`: later `best` weights have per-axis references, which the code
+before the speed work cannot read, and the prediction paths guarded here are the same for both.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import pytest
 from blockmover.constants import LABELED_TABLE_Y, TABLE_Y
 
 REFERENCE = Path(__file__).parent / "data" / "shipped-predictions-543c770.npz"
+PINNED_WEIGHTS = Path(__file__).parent / "data" / "best-v6"  # a run folder: best.safetensors
 TOLERANCE_METRES = 1e-4
 
 
@@ -27,7 +29,7 @@ TOLERANCE_METRES = 1e-4
 def shipped():
     from blockmover.evaluate import load_runs
 
-    return load_runs([])
+    return load_runs([PINNED_WEIGHTS])
 
 
 @pytest.mark.parametrize(
