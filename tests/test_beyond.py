@@ -331,15 +331,15 @@ def test_shipped_weights_hold_the_config_of_their_name(name: str) -> None:
     """Each shipped weights file was trained with the config it is named after, as
     scripts/ship_weights.py checks when it ships them (name, seed and thread count aside): a
     config changed without shipping new weights fails here."""
+    import runpy
+
     from blockmover.checkpoint import load_weights
     from blockmover.config import config_from_dict, config_to_dict, load_config
     from blockmover.predict import BEST, shipped_run
 
     shipped = load_weights(shipped_run("blank" if name == "best" else "labeled") / BEST)[1]
-
-    def comparable(values: dict) -> dict:
-        return {**values, "name": None, "seed": None, "train": {**values["train"], "threads": None}}
-
+    script = Path(__file__).resolve().parents[1] / "scripts" / "ship_weights.py"
+    comparable = runpy.run_path(str(script))["_comparable"]  # the check it ships by
     config = config_to_dict(config_from_dict(shipped["config"]))
     assert comparable(config) == comparable(config_to_dict(load_config(name)))
 

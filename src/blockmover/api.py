@@ -56,9 +56,7 @@ class Result:
     labels: list[str] | None = None  # the blocks' labels as given (None: blank blocks)
     source_word_weights: list[float] | None = None  # dual attention: a_{source, t} over words
     reference_word_weights: list[float] | None = None
-    readout: str = (
-        TargetReadout.EXPECTATION.value
-    )  # the read-out used: expectation, most-probable, grid
+    readout: str = TargetReadout.EXPECTATION.value  # the read-out used (`predict.READOUTS`)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,9 +69,8 @@ def check_world(world: object) -> np.ndarray:
 
 
 def _target_mode(readout: TargetReadout) -> str:
-    return (
-        "sampling" if readout == TargetReadout.MOST_PROBABLE else "expectation"
-    )  # grid: t_E snapped
+    # grid is t_E snapped: an expectation target
+    return "sampling" if readout == TargetReadout.MOST_PROBABLE else "expectation"
 
 
 class BlockMover:
