@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from blockmover.augment import VerticalMirror
 from blockmover.constants import BLOCK_LENGTH, TABLE_Y
-from blockmover.data import UNK, Batch, mirror_table
+from blockmover.data import PAD, UNK, Batch, mirror_table, vertical_mirror_table
 from blockmover.features import gold_references, relational_features
 from blockmover.losses import reference_loss
 from blockmover.model.output import ModelOutput
@@ -68,6 +69,52 @@ def test_mirror_batch_negates_x_and_swaps_words_where_flipped() -> None:
     assert torch.equal(flipped.world[..., 1:], batch.world[..., 1:])
     assert torch.allclose(flipped.target, torch.tensor([[-0.1, TABLE_Y, 0.5]]))
     kept = mirror_batch(batch, ids, 0.0, torch.Generator().manual_seed(0))
+    assert torch.equal(kept.world, batch.world) and torch.equal(kept.words, batch.words)
+
+
+def test_vertical_mirror_table_swaps_the_boards_two_directions_of_z() -> None:
+    words = ["<pad>", "<unk>", "up", "down", "above", "below", "northwest", "southwest"]
+    words += ["north", "nor", "beneath", "pick", "lined", "left", "block", "upper"]
+    table, keeps_up = vertical_mirror_table(words)
+    mirrored = dict(zip(words, (words[i] for i in table), strict=True))
+    assert mirrored["up"] == "down" and mirrored["below"] == "above"
+    assert mirrored["northwest"] == "southwest" and mirrored["southwest"] == "northwest"
+    assert mirrored["beneath"] == "above"  # one way: "above" mirrors to "below"
+    assert mirrored["nor"] == "nor" and mirrored["left"] == "left" and mirrored["block"] == "block"
+    assert table[words.index("north")] == UNK  # "south" is not in the vocabulary
+    assert table[words.index("upper")] == UNK  # nor is "lower"
+    assert [w for w, keep in zip(words, keeps_up, strict=True) if keep] == ["pick", "lined"]
+
+
+def _labeled(batch: Batch, labeled: list[bool]) -> Batch:
+    """`batch` with a one-word label on every block of the rows marked labeled."""
+    count = batch.world.shape[1]
+    labels = torch.tensor([[[7] if row else [PAD]] * count for row in labeled])  # (B, N, 1)
+    return Batch(**{**batch.__dict__, "labels": labels})
+
+
+def test_vertical_mirror_flips_z_of_labeled_examples_and_keeps_pick_up() -> None:
+    words = ["<pad>", "<unk>", "pick", "up", "above", "below", "of", "down"]
+    mirror = VerticalMirror.of(words)
+    world = [[0.3, 0.1, 0.2], [-0.1, 0.1, -0.5]]
+    one = _batch(world, [0.1, 0.1, 0.5], 0, [2, 3, 4, 6, 3])  # "pick up above of up"
+    two = _batch(world, [0.1, 0.1, 0.5], 1, [4, 6, 5, 6, 0])  # "above of below of"
+    batch = Batch(
+        **{
+            k: torch.cat([getattr(one, k), getattr(two, k)])
+            for k in ("words", "lengths", "world", "block_mask", "source", "target")
+        }
+    )
+    flipped = mirror(_labeled(batch, [True, False]), 1.0, torch.Generator().manual_seed(0))
+    assert flipped.words.tolist() == [[2, 3, 5, 6, 7], [4, 6, 5, 6, 0]]  # row 1 is blank
+    assert torch.allclose(flipped.world[0, :, 2], -batch.world[0, :, 2])
+    assert torch.equal(flipped.world[0, :, :2], batch.world[0, :, :2])
+    assert torch.equal(flipped.world[1], batch.world[1]) and torch.equal(
+        flipped.target[1], batch.target[1]
+    )
+    assert torch.allclose(flipped.target[0], torch.tensor([0.1, 0.1, -0.5]))
+    assert mirror(batch, 1.0, torch.Generator()).words is batch.words  # a blank batch: as it is
+    kept = mirror(_labeled(batch, [True, True]), 0.0, torch.Generator().manual_seed(0))
     assert torch.equal(kept.world, batch.world) and torch.equal(kept.words, batch.words)
 
 

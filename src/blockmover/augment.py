@@ -17,10 +17,10 @@ import torch
 
 from blockmover.config import GlobalNoise, SyntheticGrammar, TrainConfig
 from blockmover.constants import BLOCK_LENGTH
-from blockmover.data import Batch, Example
+from blockmover.data import PAD, Batch, Example, vertical_mirror_table
 from blockmover.grammar import GRAMMARS, build_probes
 
-__all__ = ["add_noise", "mirror_batch", "synthetic_examples"]
+__all__ = ["VerticalMirror", "add_noise", "mirror_batch", "synthetic_examples"]
 
 
 def add_noise(
@@ -55,6 +55,49 @@ def mirror_batch(
         world=batch.world * scale[:, None, :],  # (B, N, 3)
         target=batch.target * scale,  # (B, 3)
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class VerticalMirror:
+    """Beyond the paper (`train.mirror_vertical`): a labeled example mirrored in z (z -> -z,
+    world and target) with its vertical words swapped (`data.vertical_mirror_table`: "top" <->
+    "bottom", "north" <-> "south"; an "up" after a word of `data.KEEPS_UP`, as in "pick up",
+    stays).
+
+    A labeled board is flat and seen from above, so one direction of z is its "top", "above"
+    and "north" alike, and the mirrored example is another true one. Blank examples are never
+    flipped: there "top" is also a stack's top."""
+
+    mirror_ids: torch.Tensor  # (V,): each word's mirror image
+    keeps_up: torch.Tensor  # (V,) bool: an "up" right after this word names no direction
+    up_id: int  # -1 when the vocabulary has no "up"
+
+    @classmethod
+    def of(cls, words: list[str]) -> VerticalMirror:
+        """The tables of a vocabulary's words."""
+        table, keeps = vertical_mirror_table(words)
+        up_id = words.index("up") if "up" in words else -1
+        return cls(torch.tensor(table), torch.tensor(keeps), up_id)
+
+    def __call__(self, batch: Batch, p: float, generator: torch.Generator) -> Batch:
+        """Each labeled example of `batch`, with probability p, mirrored. One number is drawn per
+        example whatever the batch holds, so the random stream does not depend on its rows."""
+        flip = torch.rand(len(batch), generator=generator) < p  # (B,)
+        if batch.labels is None:
+            return batch
+        flip &= (batch.labels[..., 0] != PAD).any(-1)  # (B,): labeled rows only
+        words = batch.words
+        previous = torch.cat([torch.full_like(words[:, :1], PAD), words[:, :-1]], dim=1)  # (B, L)
+        kept = (words == self.up_id) & self.keeps_up[previous]  # (B, L): "pick up", "lined up"
+        mirrored = torch.where(kept, words, self.mirror_ids[words])  # (B, L)
+        sign = torch.where(flip, -1.0, 1.0)  # (B,)
+        scale = 1.0 - (1.0 - sign)[:, None] * torch.tensor([0.0, 0.0, 1.0])  # (B, 3): -1 on z
+        return dataclasses.replace(  # a label (and the words that spell it) names the same block
+            batch,
+            words=torch.where(flip[:, None], mirrored, words),  # (B, L)
+            world=batch.world * scale[:, None, :],  # (B, N, 3)
+            target=batch.target * scale,  # (B, 3)
+        )
 
 
 def synthetic_examples(

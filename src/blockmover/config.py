@@ -322,6 +322,9 @@ class TrainConfig:
     # Beyond the paper: probability of the left/right mirror augmentation (augment.mirror_batch),
     # and templated instructions added per train world (augment.synthetic_examples).
     mirror: float = 0.0
+    # Beyond the paper: probability of the z mirror of a labeled example, vertical words swapped
+    # (augment.mirror_vertical_batch); blank examples are never mirrored in z.
+    mirror_vertical: float = 0.0
     synthetic: int = 0
     synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE
     # The share of each world's templated instructions drawn from the extended grammar's kinds
@@ -412,6 +415,7 @@ RANGES: dict[str, Range] = {
     "train.vocab_min_count": Range(1, 1000),
     "train.threads": Range(0, 4096),  # 0: torch's default
     "train.mirror": Range(0, 1),
+    "train.mirror_vertical": Range(0, 1),
     "train.synthetic": Range(0, 1000),
     "train.synthetic_core": Range(0, 1),
     "train.average_from": Range(0, 100_000),

@@ -502,3 +502,45 @@ def mirror_table(words: list[str]) -> list[int]:
         mirrored = pattern.sub(lambda match: swap[match.group()], word)
         table.append(i if mirrored == word else index.get(mirrored, UNK))
     return table
+
+
+VERTICAL_PAIRS = [
+    ("up", "down"),
+    ("above", "below"),
+    ("top", "bottom"),
+    ("tops", "bottoms"),
+    ("upper", "lower"),
+    ("over", "under"),
+    ("upward", "downward"),
+    ("upwards", "downwards"),
+    ("highest", "lowest"),
+]
+VERTICAL_MIRROR = {
+    **dict(VERTICAL_PAIRS),
+    **{b: a for a, b in VERTICAL_PAIRS},
+    "higher": "lower",
+    "atop": "beneath",
+    "beneath": "above",
+    "underneath": "above",
+}
+"""A labeled board's words for its two directions of z and their mirror images (beyond the paper,
+`train.mirror_vertical`); compass words ("north", "southwest") are swapped by their prefix."""
+
+KEEPS_UP = frozenset({"pick", "picks", "picked", "lift", "lifts", "line", "lines", "lined"})
+"""Words after which "up" names no direction ("pick up", "lined up"): it stays as it is."""
+
+
+def vertical_mirror_table(words: list[str]) -> tuple[list[int], list[bool]]:
+    """For each vocabulary id, the id of its mirror image in z on a flat board seen from above
+    (`VERTICAL_MIRROR`, north <-> south in compass words; itself when it has none, UNK when the
+    mirror word is not in the vocabulary), and whether an "up" right after it is kept
+    (`KEEPS_UP`). For the vertical mirror augmentation beyond the paper (`train.mirror_vertical`,
+    `augment.mirror_vertical_batch`)."""
+    index = {w: i for i, w in enumerate(words)}
+    compass = re.compile(r"^(north|south)(?=(east|west|ward|wards|ern|ernmost)?$)")
+    swap = {"north": "south", "south": "north"}
+    table = []
+    for i, word in enumerate(words):
+        mirrored = VERTICAL_MIRROR.get(word) or compass.sub(lambda m: swap[m.group(1)], word)
+        table.append(i if mirrored == word else index.get(mirrored, UNK))
+    return table, [word in KEEPS_UP for word in words]

@@ -23,7 +23,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from torch import nn
 
-from blockmover.augment import add_noise, mirror_batch, synthetic_examples
+from blockmover.augment import VerticalMirror, add_noise, mirror_batch, synthetic_examples
 from blockmover.checkpoint import (
     BEST,
     LAST,
@@ -214,6 +214,7 @@ def _train(
     )
     train_batch = make_batch(train_examples, vocab)
     mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
+    vertical = VerticalMirror.of(vocab.words) if cfg.train.mirror_vertical > 0 else None
     dev_batch = make_batch(dev_examples, vocab).to(device)
 
     torch.manual_seed(cfg.seed)
@@ -250,7 +251,16 @@ def _train(
             began = time.perf_counter()
             stage = schedule[epoch]
             losses = _train_epoch(
-                model, criterion, optimizer, train_batch, cfg, stage, generator, device, mirror_ids
+                model,
+                criterion,
+                optimizer,
+                train_batch,
+                cfg,
+                stage,
+                generator,
+                device,
+                mirror_ids,
+                vertical,
             )
             scored = model
             if average is not None and average.holds(epoch):
@@ -327,6 +337,7 @@ def _train_epoch(
     generator: torch.Generator,
     device: torch.device,
     mirror_ids: torch.Tensor | None = None,
+    vertical: VerticalMirror | None = None,
 ) -> dict[str, float]:
     """One pass over the shuffled training set; returns mean losses."""
     model.train()
@@ -338,6 +349,8 @@ def _train_epoch(
         batch = data.index(rows)
         if cfg.train.mirror > 0 and mirror_ids is not None:
             batch = mirror_batch(batch, mirror_ids, cfg.train.mirror, generator)
+        if vertical is not None:
+            batch = vertical(batch, cfg.train.mirror_vertical, generator)
         gold = reference_gold(batch, cfg)  # from the world before the noise
         world, target = add_noise(batch.world, batch.target, cfg.train, generator)
         batch = dataclasses.replace(batch, world=world, target=target).to(device)
