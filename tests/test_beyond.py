@@ -118,6 +118,42 @@ def test_vertical_mirror_flips_z_of_labeled_examples_and_keeps_pick_up() -> None
     assert torch.equal(kept.world, batch.world) and torch.equal(kept.words, batch.words)
 
 
+def test_a_training_epoch_calls_the_vertical_mirror_with_its_probability() -> None:
+    """`train.mirror_vertical` reaches the training step: each batch goes through the mirror
+    with the config's probability, and the step trains on what it returns."""
+    from toys import tiny_config, toy_batch
+
+    from blockmover.losses import Criterion, annealing_schedule
+    from blockmover.model import build_model
+    from blockmover.optim import Adam
+    from blockmover.train import _train_epoch
+
+    calls: list[tuple[float, Batch, Batch]] = []
+
+    class Spy(VerticalMirror):
+        def __call__(self, batch: Batch, p: float, generator: torch.Generator) -> Batch:
+            out = super().__call__(batch, p, generator)
+            calls.append((p, batch, out))
+            return out
+
+    vocab, batch = toy_batch(8, labeled=True)
+    cfg = tiny_config("full", ["train.mirror_vertical=1.0", "train.batch_size=4"])
+    model = build_model(cfg.model, len(vocab))
+    criterion = Criterion(cfg.loss, model.sentence_dim)
+    optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
+    stage = annealing_schedule(cfg.loss, 1)[0]
+    table, keeps = vertical_mirror_table(vocab.words)
+    spy = Spy(torch.tensor(table), torch.tensor(keeps), vocab.index.get("up", -1))
+    generator = torch.Generator().manual_seed(0)
+    _train_epoch(
+        model, criterion, optimizer, batch, cfg, stage, generator, torch.device("cpu"),
+        vertical=spy,
+    )  # fmt: skip
+    assert len(calls) == 2 and all(p == 1.0 for p, _, _ in calls)
+    for _, given, returned in calls:
+        assert torch.allclose(returned.target[:, 2], -given.target[:, 2])
+
+
 def test_gold_references_are_the_blocks_the_target_touches_never_the_source() -> None:
     world = [[0.0, TABLE_Y, 0.0], [3 * L, TABLE_Y, 0.0], [-3 * L, TABLE_Y, 3 * L]]
     on_top_of_1 = [3 * L, TABLE_Y + L, 0.0]
