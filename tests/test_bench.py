@@ -190,9 +190,9 @@ def test_bench_json_has_the_keys_of_issue_14(data_dir, monkeypatch, capsys):
     assert report["threads"] == 1
     machine = report["machine"]
     assert len(machine["gemm_gflops_readings"]) == len(machine["gemm_readings_at"]) >= 3
-    assert machine["gemm_gflops"] == pytest.approx(
-        statistics.median(machine["gemm_gflops_readings"]), abs=0.05
-    )
+    # The median of the readings to one decimal (an even count's median of 28.9 and 29.0 is
+    # 28.95, which rounds to 28.9: a bound of 0.05 around it failed by float rounding).
+    assert machine["gemm_gflops"] == round(statistics.median(machine["gemm_gflops_readings"]), 1)
     assert machine["model_name"] and isinstance(machine["flags"], list)
     ratio = report["training"]["seconds_per_epoch_median"] / report["training"]["floor_seconds"]
     assert report["training"]["floor_ratio"] == pytest.approx(ratio, rel=0.01)
