@@ -323,7 +323,7 @@ class TrainConfig:
     # and templated instructions added per train world (augment.synthetic_examples).
     mirror: float = 0.0
     # Beyond the paper: probability of the z mirror of a labeled example, vertical words swapped
-    # (augment.mirror_vertical_batch); blank examples are never mirrored in z.
+    # (augment.VerticalMirror); blank examples are never mirrored in z.
     mirror_vertical: float = 0.0
     synthetic: int = 0
     synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE

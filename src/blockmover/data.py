@@ -535,7 +535,7 @@ def vertical_mirror_table(words: list[str]) -> tuple[list[int], list[bool]]:
     (`VERTICAL_MIRROR`, north <-> south in compass words; itself when it has none, UNK when the
     mirror word is not in the vocabulary), and whether an "up" right after it is kept
     (`KEEPS_UP`). For the vertical mirror augmentation beyond the paper (`train.mirror_vertical`,
-    `augment.mirror_vertical_batch`)."""
+    `augment.VerticalMirror`)."""
     index = {w: i for i, w in enumerate(words)}
     compass = re.compile(r"^(north|south)(?=(east|west|ward|wards|ern|ernmost)?$)")
     swap = {"north": "south", "south": "north"}
