@@ -142,8 +142,7 @@ def test_a_training_epoch_calls_the_vertical_mirror_with_its_probability() -> No
     criterion = Criterion(cfg.loss, model.sentence_dim)
     optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
     stage = annealing_schedule(cfg.loss, 1)[0]
-    table, keeps = vertical_mirror_table(vocab.words)
-    spy = Spy(torch.tensor(table), torch.tensor(keeps), vocab.index.get("up", -1))
+    spy = Spy.of(vocab.words)
     generator = torch.Generator().manual_seed(0)
     _train_epoch(
         model, criterion, optimizer, batch, cfg, stage, generator, torch.device("cpu"),
