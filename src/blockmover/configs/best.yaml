@@ -3,8 +3,8 @@
 # data: the blank sentences and, each epoch, 2,500 of the labeled half's single-block sentences,
 # its blocks reading their digit or logo labels (docs/labeled.md); its templated sentences read
 # as a careful reader reads (v6); each target axis reading its own reference block, trained on
-# the distance itself, its weights averaged over epochs (v7). Each key is one lever; all
-# are off in the paper's configs.
+# the distance itself, its weights averaged over epochs (v7); trained 30 epochs, not 20 (v8).
+# Each key is one lever; all are off in the paper's configs.
 name: best
 model:
   relation_layers: 2  # blocks read the words and each other, with pairwise relations
@@ -24,3 +24,4 @@ train:
   data: both  # the blank and the labeled training sentences; blank dev selects
   labeled_per_epoch: 2500  # labeled sentences drawn afresh each epoch
   average_from: 5  # from the 5th epoch on, the running mean of the end-of-epoch weights (v7)
+  epochs: 30  # the last ten still gain on the k-fold (v8, research/best-v8-rule.md)
