@@ -4,7 +4,7 @@
 # its blocks reading their digit or logo labels (docs/labeled.md); its templated sentences read
 # as a careful reader reads (v6); each target axis reading its own reference block, trained on
 # the distance itself, its weights averaged over epochs (v7); trained 30 epochs, not 20 (v8).
-# Each key is one lever; all are off in the paper's configs.
+# Each key is one lever; all but the epoch count are off in the paper's configs.
 name: best
 model:
   relation_layers: 2  # blocks read the words and each other, with pairwise relations
