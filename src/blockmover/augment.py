@@ -46,22 +46,7 @@ def mirror_batch(
     "left" is the image's -x, so this preserves the labels; a z mirror would not ("top", "in
     front of" name the image's +z and the stack's top alike)."""
     flip = torch.rand(len(batch), generator=generator) < p  # (B,)
-    return _mirrored(batch, flip, mirror_ids[batch.words], axis=0)
-
-
-def _mirrored(batch: Batch, flip: torch.Tensor, words: torch.Tensor, axis: int) -> Batch:
-    """`batch` with the rows of `flip` (B,) mirrored on `axis` (world and target negated there)
-    and reading `words` (B, L), their words' mirror images; the other rows as they are."""
-    sign = torch.where(flip, -1.0, 1.0)  # (B,)
-    axes = torch.zeros(3)
-    axes[axis] = 1.0
-    scale = 1.0 - (1.0 - sign)[:, None] * axes  # (B, 3): -1 on the axis of a flipped row
-    return dataclasses.replace(  # a label (and the words that spell it) names the same block
-        batch,
-        words=torch.where(flip[:, None], words, batch.words),  # (B, L)
-        world=batch.world * scale[:, None, :],  # (B, N, 3)
-        target=batch.target * scale,  # (B, 3)
-    )
+    return batch.mirrored(flip, mirror_ids[batch.words], axis=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,7 +82,7 @@ class VerticalMirror:
         previous = torch.cat([torch.full_like(words[:, :1], PAD), words[:, :-1]], dim=1)  # (B, L)
         kept = (words == self.up_id) & self.keeps_up[previous]  # (B, L): "pick up", "lined up"
         mirrored = torch.where(kept, words, self.mirror_ids[words])  # (B, L)
-        return _mirrored(batch, flip, mirrored, axis=2)
+        return batch.mirrored(flip, mirrored, axis=2)
 
 
 def synthetic_examples(

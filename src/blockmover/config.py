@@ -42,6 +42,7 @@ __all__ = [
     "GlobalNoise",
     "LastHiddenContext",
     "LossConfig",
+    "MirrorAverage",
     "ModelConfig",
     "ModelKind",
     "PartSelection",
@@ -135,6 +136,16 @@ class TargetReadout(Choice):
     EXPECTATION = "expectation"  # t_E = E[R] + mu_o
     MOST_PROBABLE = "most-probable"  # r* + mu_o, r* the most probable reference block
     GRID = "grid"  # ours: t_E with x and z snapped to the labeled data's lattice (LABELED_GRID)
+
+
+class MirrorAverage(Choice):
+    """`model.mirror_average`: beyond the paper, whether a prediction also reads the world
+    mirrored in x ("left" <-> "right") and averages the two readings
+    (`model.output.mirror_averaged`; `model.output.SOURCE_BOTH_WAYS` says whose source)."""
+
+    NONE = "none"  # one reading, the paper's
+    EVERY = "every"  # every row's source and target from both readings
+    SIDES = "sides"  # every row's target; the source only where the sentence names a side
 
 
 class TargetDistance(Choice):
@@ -274,6 +285,9 @@ class ModelConfig:
     # each axis (x, y, z) of the target reads its own reference: a column of one block, a row of
     # another (expectation loss only)
     axis_references: bool = False
+    # at prediction and in dev scoring, the model may also read the world mirrored in x and
+    # average the two readings (`MirrorAverage`); training's steps are unchanged
+    mirror_average: MirrorAverage = MirrorAverage.NONE
     # last-hidden only (docs/deviations.md; docs/fidelity.md compares the two):
     last_hidden_context: LastHiddenContext = LastHiddenContext.TANH
 

@@ -21,7 +21,7 @@ import gzip
 import json
 import re
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -316,6 +316,21 @@ class Batch:
             target=self.target[rows],
             labels=None if labels is None else labels[rows][:, cut],
             spelled=None if self.spelled is None else self.spelled[rows][:, cut, :length],
+        )
+
+    def mirrored(self, flip: torch.Tensor, words: torch.Tensor, axis: int = 0) -> Batch:
+        """This batch with the rows of `flip` (B,) mirrored on `axis` (world and target negated
+        there) and reading `words` (B, L), their words' mirror images (`mirror_table`); the
+        other rows as they are. A label, and the words that spell it, names the same block."""
+        sign = torch.where(flip, -1.0, 1.0)  # (B,)
+        axes = torch.zeros(3)
+        axes[axis] = 1.0
+        scale = 1.0 - (1.0 - sign)[:, None] * axes  # (B, 3): -1 on the axis of a flipped row
+        return replace(
+            self,
+            words=torch.where(flip[:, None], words, self.words),  # (B, L)
+            world=self.world * scale[:, None, :],  # (B, N, 3)
+            target=self.target * scale,  # (B, 3)
         )
 
     def to(self, device: torch.device | str) -> Batch:

@@ -18,7 +18,7 @@ their elementwise median (`combine="median"`); `blockmover reproduce` picks betw
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, cast
@@ -29,9 +29,9 @@ from torch import nn
 from torch.overrides import TorchFunctionMode
 
 from blockmover.checkpoint import BEST, LAST, damaged_weights, load_weights, read_header
-from blockmover.config import Config, ConfigError, TargetReadout, config_from_dict
+from blockmover.config import Config, ConfigError, MirrorAverage, TargetReadout, config_from_dict
 from blockmover.constants import BLOCK_LENGTH, TABLE_Y
-from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks
+from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks, mirror_table
 from blockmover.errors import InputError, RunError
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.attention import fuse_for_prediction
@@ -63,6 +63,13 @@ class TrainedModel:
     vocab: Vocab
     model: ModelFamily
     epoch: int
+    # (V,) each word's left/right mirror image when the run reads worlds both ways
+    # (`model.mirror_average`), else None
+    mirror_ids: torch.Tensor | None = field(init=False)
+
+    def __post_init__(self) -> None:
+        mirrored = self.config.model.mirror_average != MirrorAverage.NONE
+        self.mirror_ids = torch.tensor(mirror_table(self.vocab.words)) if mirrored else None
 
 
 SHIPPED_WEIGHTS = {"blank": "best", "labeled": "labeled"}
@@ -238,8 +245,9 @@ def run_model(
 ) -> dict[str, torch.Tensor]:
     """One member's outputs on a batch already on the right device (inference mode: no
     autograd bookkeeping at all, the same arithmetic as no_grad), its target read by `readout`
-    (None: the run's own)."""
-    out = forward(member.model, batch)
+    (None: the run's own); the world read both ways when its run says so
+    (`model.mirror_average`)."""
+    out = forward(member.model, batch, member.mirror_ids, member.config.model.mirror_average)
     return outputs_of(out, member_readout(member, readout))
 
 

@@ -153,10 +153,13 @@ def score_split(
     cfg: Config,
     stage: Stage,
     part_losses: bool = False,
+    mirror_ids: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """The paper's five metrics of one model on a whole split, and `loss`, the criterion's
     `total` there (eval mode, no noise: the training objective), from one pass of the model;
-    with `part_losses` also `loss_source` and `loss_target`, its source and target terms.
+    with `part_losses` also `loss_source` and `loss_target`, its source and target terms. With
+    `mirror_ids` and `model.mirror_average` other than `none`, the model reads each world
+    both ways, as `predict` does (the loss is then the averaged reading's).
 
     The pass runs in the length-sorted chunks `predict` uses, so the metrics are exactly what
     `predict` and `evaluate` give for the model; `loss` is the chunks' totals weighted by their
@@ -172,7 +175,7 @@ def score_split(
     parts = {"loss_source": 0.0, "loss_target": 0.0}
     for rows in chunks:
         sub = batch.index(rows)
-        out = forward(model, sub)
+        out = forward(model, sub, mirror_ids, cfg.model.mirror_average)
         gold = reference_gold(sub, cfg)
         losses = criterion(out, sub.source, sub.target / BLOCK_LENGTH, stage, generator, gold)
         loss += losses["total"].item() * len(rows)

@@ -266,7 +266,9 @@ def _train(
             if average is not None and average.holds(epoch):
                 average.add(model)
                 scored = average.averaged
-            dev = score_split(scored, criterion, dev_batch, cfg, stage, choice is not None)
+            dev = score_split(
+                scored, criterion, dev_batch, cfg, stage, choice is not None, mirror_ids
+            )
             # A sampling model is chosen among sampling epochs, an averaged one among averages.
             eligible = stage == schedule[-1] and (average is None or scored is not model)
             score = selection_score(dev, cfg.train.selection)

@@ -6,6 +6,7 @@ Positions and offsets are in block lengths throughout.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING, Any, Protocol
@@ -13,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import torch
 from torch import nn
 
-from blockmover.config import LossConfig, TargetLoss, TargetReadout
+from blockmover.config import LossConfig, MirrorAverage, TargetLoss, TargetReadout
 from blockmover.constants import BLOCK_LENGTH, LABELED_GRID
 
 if TYPE_CHECKING:
@@ -124,16 +125,81 @@ class ModelFamily(Protocol):
     def eval(self) -> Any: ...
 
 
-def forward(model: ModelFamily, batch: Batch) -> ModelOutput:
+def forward(
+    model: ModelFamily,
+    batch: Batch,
+    mirror_ids: torch.Tensor | None = None,
+    average: MirrorAverage = MirrorAverage.EVERY,
+) -> ModelOutput:
     """The model on a Batch's inputs: its words, lengths, world, block mask, block labels and
-    the words that spell them."""
-    return model(
+    the words that spell them. With `mirror_ids` (V,), each word's left/right mirror image
+    (`data.mirror_table`), the model also reads the batch mirrored in x and the two readings
+    are averaged (`mirror_averaged`), the source where `average` says (`SOURCE_BOTH_WAYS`;
+    `model.mirror_average`, beyond the paper)."""
+    out = model(
         batch.words,
         batch.lengths,
         batch.world,
         batch.block_mask,
         batch.labels,
         spelled=batch.spelled,
+    )
+    if mirror_ids is None or average == MirrorAverage.NONE:
+        return out
+    words = mirror_ids.to(batch.words.device)[batch.words]  # (B, L): each word's mirror image
+    flip = torch.ones(len(batch), dtype=torch.bool, device=batch.words.device)  # (B,)
+    both = mirror_averaged(out, forward(model, batch.mirrored(flip, words)))
+    if out.source_logits is None or both.source_logits is None:
+        return both
+    rows = SOURCE_BOTH_WAYS[MirrorAverage(average)](batch.words, words)  # (B,)
+    return replace(
+        both, source_logits=torch.where(rows[:, None], both.source_logits, out.source_logits)
+    )
+
+
+SOURCE_BOTH_WAYS: dict[MirrorAverage, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
+    MirrorAverage.EVERY: lambda words, mirrored: torch.ones_like(words[:, 0], dtype=torch.bool),
+    MirrorAverage.SIDES: lambda words, mirrored: (mirrored != words).any(1),
+}
+"""`model.mirror_average` -> the rows (B,) whose source is read both ways, from the sentence's
+words (B, L) and their mirror images; the other rows' source is the first reading's. `sides`:
+the sentences that name a side ("left", "rightmost", "east", "northwest", or a word whose mirror
+image is not in the vocabulary). A sentence that names none may still mean one: "the first block
+in the sixth row" counts from the left, which the mirrored world turns around
+(research/best-v9-rule.md). Every row's target is read both ways."""
+
+
+def mirror_averaged(output: ModelOutput, mirrored: ModelOutput) -> ModelOutput:
+    """One reading of a world from two: `output`, the model's on the world as given, and
+    `mirrored`, its reading of the same world mirrored in x (x -> -x, "left" <-> "right").
+
+    Beyond the paper (`model.mirror_average`; the model trained with `train.mirror`, which makes
+    the mirrored example another true one). As an ensemble of two: the source and reference
+    probabilities are the two readings' mean (block i is block i in both worlds; the logits
+    returned are the log of that mean), the offset is their mean with the mirrored one's x
+    negated back, and positions are the world's as given, so an expectation target is the mean
+    of the two targets and any read-out is taken of the mean. Word weights and the offset
+    sentence are the first reading's."""
+    back = torch.tensor([-1.0, 1.0, 1.0], device=output.block_positions.device)  # (3,)
+
+    def mean_logits(a: torch.Tensor | None, b: torch.Tensor | None, dim: int) -> torch.Tensor | None:
+        if a is None or b is None:
+            return None
+        pair = torch.stack([a.log_softmax(dim), b.log_softmax(dim)])  # (2, B, N[, 3])
+        return torch.logsumexp(pair, dim=0) - math.log(2.0)  # log of the mean probability
+
+    def mean_position(a: torch.Tensor | None, b: torch.Tensor | None) -> torch.Tensor | None:
+        return None if a is None or b is None else (a + b * back) / 2  # (B, 3)
+
+    return replace(
+        output,
+        source_logits=mean_logits(output.source_logits, mirrored.source_logits, -1),
+        reference_logits=mean_logits(output.reference_logits, mirrored.reference_logits, -1),
+        axis_reference_logits=mean_logits(
+            output.axis_reference_logits, mirrored.axis_reference_logits, 1
+        ),
+        offset_mean=mean_position(output.offset_mean, mirrored.offset_mean),
+        source_position=mean_position(output.source_position, mirrored.source_position),
     )
 
 
