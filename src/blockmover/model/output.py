@@ -182,7 +182,9 @@ def mirror_averaged(output: ModelOutput, mirrored: ModelOutput) -> ModelOutput:
     sentence are the first reading's."""
     back = torch.tensor([-1.0, 1.0, 1.0], device=output.block_positions.device)  # (3,)
 
-    def mean_logits(a: torch.Tensor | None, b: torch.Tensor | None, dim: int) -> torch.Tensor | None:
+    def mean_logits(
+        a: torch.Tensor | None, b: torch.Tensor | None, dim: int
+    ) -> torch.Tensor | None:
         if a is None or b is None:
             return None
         pair = torch.stack([a.log_softmax(dim), b.log_softmax(dim)])  # (2, B, N[, 3])
