@@ -3,7 +3,8 @@
 # data: the blank sentences and, each epoch, 2,500 of the labeled half's single-block sentences,
 # its blocks reading their digit or logo labels (docs/labeled.md); its templated sentences read
 # as a careful reader reads (v6); each target axis reading its own reference block, trained on
-# the distance itself, its weights averaged over epochs (v7); trained 30 epochs, not 20 (v8).
+# the distance itself, its weights averaged over epochs (v7); trained 30 epochs, not 20 (v8);
+# each world read as given and mirrored, the two readings averaged (v9).
 # Each key is one lever; all but the epoch count are off in the paper's configs.
 name: best
 model:
@@ -13,6 +14,7 @@ model:
   block_offset: true  # each candidate reference has its own offset
   block_labels: true  # a labeled block reads its label's words and where the sentence spells them
   axis_references: true  # each axis of the target reads its own reference (v7)
+  mirror_average: sides  # targets read both ways; sources too where the sentence names a side (v9)
 loss:
   reference_weight: 1.0  # -log P(R in the blocks the target touches)
   target_distance: euclidean  # the expectation loss is the distance the target mean reports (v7)
