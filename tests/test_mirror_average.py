@@ -99,11 +99,14 @@ def test_every_reading_is_mirror_symmetric(toy: tuple) -> None:
 
 def test_a_run_reads_both_ways_when_its_config_says_so(toy: tuple) -> None:
     cfg, vocab, batch, model, ids = toy
-    one_way = TrainedModel(None, cfg, vocab, model, 0)  # type: ignore[arg-type]
-    sides = dataclasses.replace(
-        cfg, model=dataclasses.replace(cfg.model, mirror_average=MirrorAverage.SIDES)
-    )
-    both_ways = TrainedModel(None, sides, vocab, model, 0)  # type: ignore[arg-type]
+
+    def read(choice: MirrorAverage) -> TrainedModel:
+        chosen = dataclasses.replace(
+            cfg, model=dataclasses.replace(cfg.model, mirror_average=choice)
+        )
+        return TrainedModel(None, chosen, vocab, model, 0)  # type: ignore[arg-type]
+
+    one_way, both_ways = read(MirrorAverage.NONE), read(MirrorAverage.SIDES)
     assert one_way.mirror_ids is None and both_ways.mirror_ids is not None
     assert torch.equal(both_ways.mirror_ids, ids)
     with torch.no_grad():
