@@ -12,32 +12,26 @@ import json
 import shutil
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
-import yaml
-from safetensors import safe_open
-from safetensors.torch import load_file, save_file
-
-from blockmover.config import config_from_dict
+from blockmover.checkpoint import load_weights, save_weights, write_text
+from blockmover.config import config_from_dict, config_to_dict, config_yaml
 
 
 def read_both_ways(source: Path, copy: Path, choice: str) -> None:
     shutil.copytree(source, copy)
     for cache in copy.glob("eval-*.json"):
         cache.unlink()
+    cfg = None
     for weights in copy.glob("*.safetensors"):
-        tensors = load_file(str(weights))
-        with safe_open(str(weights), framework="pt") as handle:
-            meta = dict(handle.metadata() or {})
-        config = json.loads(meta["config"])
-        config["model"]["mirror_average"] = choice
-        config_from_dict(config)  # the key is known and typed
-        meta["config"] = json.dumps(config)
-        save_file(tensors, str(weights), metadata=meta)
-    if (copy / "config.json").exists():
-        config = json.loads((copy / "config.json").read_text())
-        config["model"]["mirror_average"] = choice
-        (copy / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-        (copy / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+        state, meta = load_weights(weights)
+        values = {**meta["config"], "model": {**meta["config"]["model"], "mirror_average": choice}}
+        cfg = config_from_dict(values)  # the key is known and typed
+        meta["config"] = config_to_dict(cfg)
+        save_weights(weights, SimpleNamespace(state_dict=lambda state=state: state), meta)
+    if cfg is not None and (copy / "config.json").exists():  # as the trainer writes them
+        write_text(copy / "config.yaml", config_yaml(cfg))
+        write_text(copy / "config.json", json.dumps(config_to_dict(cfg), indent=2))
 
 
 if __name__ == "__main__":
