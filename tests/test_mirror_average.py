@@ -123,3 +123,100 @@ def test_the_config_key_takes_its_choices_only() -> None:
     assert load_config("full").model.mirror_average == MirrorAverage.NONE
     with pytest.raises(ConfigError, match="none, every, sides"):
         load_config("best", ["model.mirror_average=true"])
+
+
+@torch.no_grad()
+def test_one_pass_over_both_readings_is_the_two_passes(toy: tuple, monkeypatch) -> None:
+    """A small batch reads itself and its mirror image in one stacked pass; to rounding, that
+    is the two passes a large batch runs."""
+    from blockmover.model import output
+
+    _, _, batch, model, ids = toy
+    assert 2 * len(batch) <= output.ONE_PASS_ROWS  # the toy batch takes the one pass
+    one = forward(model, batch, ids, MirrorAverage.SIDES)
+    monkeypatch.setattr(output, "ONE_PASS_ROWS", 0)  # every batch as two passes
+    two = forward(model, batch, ids, MirrorAverage.SIDES)
+    for field in ("source_logits", "reference_logits", "axis_reference_logits", "offset_mean"):
+        a, b = getattr(one, field), getattr(two, field)
+        assert (a is None) == (b is None), field
+        if a is not None:
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("dataset", ["blank", "labeled"])
+def test_the_shipped_best_answers_the_same_in_one_pass_and_in_two(data_dir, dataset) -> None:
+    """With the shipped `best` on dev: chunks of 32 instructions (one pass over each and its
+    mirror image) give every source that chunks of 64 (two passes) give, and every target
+    within 1e-4 m."""
+    import numpy as np
+
+    from blockmover.constants import LABELED_TABLE_Y, TABLE_Y
+    from blockmover.data import load_split, make_batch
+    from blockmover.evaluate import load_runs
+
+    members = load_runs([])
+    assert members[0].config.model.mirror_average != MirrorAverage.NONE
+    batch = make_batch(load_split("dev", data_dir, dataset=dataset), members[0].vocab)
+    table_y = LABELED_TABLE_Y if dataset == "labeled" else TABLE_Y
+    two = predict(members, batch, chunk=64, table_y=table_y)
+    one = predict(members, batch, chunk=32, table_y=table_y)
+    np.testing.assert_array_equal(one.source, two.source)
+    assert np.abs(one.target - two.target).max() <= 1e-4
+
+
+def test_stacked_batches_keep_their_rows_and_refuse_half_labels(toy: tuple) -> None:
+    _, _, batch, _, ids = toy
+    mirrored = _mirrored(batch, ids)
+    both = batch.stacked(mirrored)
+    assert len(both) == 2 * len(batch)
+    assert torch.equal(both.index(torch.arange(4, 8)).world, mirrored.world)
+    labels = torch.zeros(*batch.block_mask.shape, 1, dtype=torch.long)  # (B, N, 1)
+    with pytest.raises(ValueError, match="block labels"):
+        dataclasses.replace(batch, labels=labels).stacked(mirrored)
+
+
+def test_a_prediction_may_read_each_world_its_own_way(toy: tuple) -> None:
+    """`mirror_average` asked for when predicting (`load(..., mirror_average=)`, the commands'
+    `--mirror-average`) overrides the run's own and shares its weights."""
+    from blockmover.errors import InputError
+    from blockmover.predict import mirror_average_choice, read_both_ways
+
+    cfg, vocab, batch, model, ids = toy
+    one_way = dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, mirror_average=MirrorAverage.NONE)
+    )
+    member = TrainedModel(None, one_way, vocab, model, 0)  # type: ignore[arg-type]
+    assert member.mirror_ids is None
+    assert read_both_ways(member, None) is member
+    sides = read_both_ways(member, mirror_average_choice("sides"))
+    assert sides.model is model and sides.mirror_ids is not None
+    assert sides.config.model.mirror_average == MirrorAverage.SIDES
+    assert read_both_ways(sides, MirrorAverage.NONE).mirror_ids is None
+    with torch.no_grad():
+        expected = forward(model, batch, ids, MirrorAverage.SIDES).expected_target  # (B, 3)
+    got = torch.from_numpy(predict([sides], batch).target)  # (B, 3) metres
+    torch.testing.assert_close(got, expected * BLOCK_LENGTH, atol=1e-5, rtol=1e-5)
+    with pytest.raises(InputError, match="none, every, sides"):
+        mirror_average_choice("both")
+
+
+def test_the_commands_read_the_shipped_best_one_way_when_asked(data_dir, tmp_path) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from blockmover.cli import app
+
+    runner = CliRunner()
+    lines = {}
+    for choice in (None, "none"):
+        args = ["evaluate", "--split", "dev", "--data-dir", str(data_dir)]
+        result = runner.invoke(app, args + (["--mirror-average", choice] if choice else []))
+        assert result.exit_code == 0, result.output
+        lines[choice] = json.loads(result.stdout.strip().splitlines()[-1])
+    assert lines[None]["mirror_average"] is None and lines["none"]["mirror_average"] == "none"
+    assert lines["none"]["target_mean"] != lines[None]["target_mean"]  # best reads sides
+    for command in ("predict", "evaluate", "probe", "serve"):
+        result = runner.invoke(app, [command, "--mirror-average", "both"])
+        assert result.exit_code == 2, (command, result.output)
+        assert "error:" in result.output and "none, every, sides" in result.output

@@ -248,22 +248,28 @@ def load(
     run_dirs: str | Path | list[str | Path] | None = None,
     device: str | torch.device = "cpu",
     readout: str | None = None,
+    mirror_average: str | None = None,
 ) -> BlockMover:
     """A trained run folder (or several, for their ensemble), ready to predict; with none, the
     weights shipped inside the package: `best` for blank worlds and, for worlds whose blocks
     carry labels, `labeled` (`predict.SHIPPED_WEIGHTS`; loaded on the first such world).
     `readout`: `expectation`, `most-probable` or `grid` to read the target that way, None for the run's
-    own (`loss.readout`)."""
+    own (`loss.readout`). `mirror_average`: `none` (one reading, the faster), `every` or `sides`
+    to read each world that way (`model.mirror_average`), None for the run's own."""
     if isinstance(run_dirs, (str, Path)):
         run_dirs = [run_dirs]
     chosen = readout_choice(readout)  # checked before any weights are read
-    members = load_runs(list(run_dirs or []), device)
-    return BlockMover(members, chosen, labeled=None if run_dirs else shipped(device))
+    members = load_runs(list(run_dirs or []), device, mirror_average=mirror_average)
+    labeled = None if run_dirs else shipped(device, mirror_average)
+    return BlockMover(members, chosen, labeled=labeled)
 
 
-def shipped(device: str | torch.device = "cpu") -> Callable[[], list[TrainedModel]] | None:
-    """A loader of the shipped weights for labeled worlds, for a BlockMover without run folders;
-    None when they are the blank worlds' own (an install without `labeled` weights)."""
+def shipped(
+    device: str | torch.device = "cpu", mirror_average: str | None = None
+) -> Callable[[], list[TrainedModel]] | None:
+    """A loader of the shipped weights for labeled worlds, for a BlockMover without run folders,
+    reading worlds as `mirror_average` says (None: as they were trained to); None when they
+    are the blank worlds' own (an install without `labeled` weights)."""
     if shipped_run("labeled") == shipped_run("blank"):
         return None
-    return lambda: load_runs([], device, dataset="labeled")
+    return lambda: load_runs([], device, dataset="labeled", mirror_average=mirror_average)

@@ -101,6 +101,16 @@ Readout = Annotated[
         "the labeled data's targets lie on). Default: each run's own (its loss.readout).",
     ),
 ]
+MirrorAverageOption = Annotated[
+    str | None,
+    typer.Option(
+        "--mirror-average",
+        help="How each world is read: none (as given, once: the faster), every (as given and "
+        "mirrored left to right, the two readings averaged) or sides (both ways for the target; "
+        "for the source only where the sentence names a side). Default: each run's own (its "
+        "model.mirror_average; the shipped best reads sides).",
+    ),
+]
 RunDirs = Annotated[
     list[Path] | None,
     typer.Argument(
@@ -197,7 +207,11 @@ def heavy_imports() -> Iterator[None]:
 
 
 def _world_mover(
-    run_dirs: list[Path] | None, device: str | None, labels: object, readout: str | None = None
+    run_dirs: list[Path] | None,
+    device: str | None,
+    labels: object,
+    readout: str | None = None,
+    mirror_average: str | None = None,
 ) -> BlockMover:
     """A BlockMover for one world: of the run folder(s) given, or of the weights shipped for
     its kind (`labeled` when its blocks carry labels, else `best`), the other never loaded."""
@@ -206,7 +220,8 @@ def _world_mover(
         from blockmover.evaluate import load_runs
 
     dataset = "blank" if labels is None else "labeled"
-    return BlockMover(load_runs(run_dirs or [], _device(device), dataset), readout=readout)
+    members = load_runs(run_dirs or [], _device(device), dataset, mirror_average)
+    return BlockMover(members, readout=readout)
 
 
 def _device(device: str | None) -> str:
@@ -341,6 +356,7 @@ def predict_command(
     ] = None,
     dataset: Dataset = "blank",
     readout: Readout = None,
+    mirror_average: MirrorAverageOption = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
@@ -351,14 +367,15 @@ def predict_command(
     """
     with heavy_imports():
         from blockmover.evaluate import evaluate_members, load_runs, prediction_rows, write_jsonl
-        from blockmover.predict import readout_choice
+        from blockmover.predict import mirror_average_choice, readout_choice
 
     _check_dataset(dataset)
     readout_choice(readout)  # a typo fails before anything is loaded
+    mirror_average_choice(mirror_average)
     if split is not None:
         if output is None:
             raise InputError(f"--split needs --output FILE.jsonl (or {STDOUT}: standard output)")
-        members = load_runs(run_dirs or [], _device(device), dataset)
+        members = load_runs(run_dirs or [], _device(device), dataset, mirror_average)
         result = evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
         write_jsonl(output, prediction_rows(result))
         where = "standard output" if is_stdout(output) else escape(str(output))
@@ -372,7 +389,7 @@ def predict_command(
     # The user's inputs are checked before any weights are loaded: a typo fails at once.
     blocks, labels = read_labeled_world(world, scene, state)
     texts = _read_instructions(instruction)
-    mover = _world_mover(run_dirs, device, labels, readout)
+    mover = _world_mover(run_dirs, device, labels, readout, mirror_average)
     for answer in mover.predict_many([blocks] * len(texts), texts, [labels] * len(texts)):
         typer.echo(json.dumps(answer.to_dict()))
 
@@ -428,6 +445,7 @@ def evaluate(
     ] = None,
     dataset: Dataset = "blank",
     readout: Readout = None,
+    mirror_average: MirrorAverageOption = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
@@ -445,7 +463,7 @@ def evaluate(
     if bootstrap is not None and bootstrap < 1:
         raise InputError("--bootstrap takes a number of resamples, at least 1")
     readout_choice(readout)
-    members = load_runs(run_dirs or [], _device(device), dataset)
+    members = load_runs(run_dirs or [], _device(device), dataset, mirror_average)
     run_dirs = [m.run_dir for m in members]
     result = evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
     if errors:
@@ -499,6 +517,7 @@ def evaluate(
                 "dataset": dataset,
                 "n": len(result.examples),
                 "readout": readout,  # None: each run's own
+                "mirror_average": mirror_average,  # None: each run's own
                 "runs": [str(d) for d in run_dirs],
             }
         )
@@ -530,6 +549,7 @@ def probe(
             "(with --paraphrased, the same kinds in phrasings no training grammar holds).",
         ),
     ] = False,
+    mirror_average: MirrorAverageOption = None,
     device: Device = None,
 ) -> None:
     """Score run(s) on the probe set: templated instructions with answers from the geometry.
@@ -558,7 +578,7 @@ def probe(
         probes = read_probes(path)
     except (OSError, ValueError, TypeError) as e:
         raise InputError(f"{path}: not a probe file ({e})") from None
-    mover = BlockMover(load_runs(run_dirs or [], _device(device)))
+    mover = BlockMover(load_runs(run_dirs or [], _device(device), mirror_average=mirror_average))
     scores = {}
     for split in sorted({p.split for p in probes}):
         scores[split] = score_probes([p for p in probes if p.split == split], mover.predict_many)
@@ -1007,6 +1027,7 @@ def serve(
         typer.Option("--body-timeout", help="Seconds a request body may take to arrive (408)."),
     ] = 10.0,
     readout: Readout = None,
+    mirror_average: MirrorAverageOption = None,
     data_dir: DataDir = None,
     device: Device = None,
 ) -> None:
@@ -1015,9 +1036,10 @@ def serve(
     --readout sets the read-out the page starts with; the page can switch it per prediction.
     """
     with heavy_imports():
-        from blockmover.predict import readout_choice
+        from blockmover.predict import mirror_average_choice, readout_choice
 
     readout_choice(readout)
+    mirror_average_choice(mirror_average)
     with heavy_imports():
         from blockmover.api import DictPredictor, load
         from blockmover.serve import allowed_hosts, run, scene_examples_for_page
@@ -1030,7 +1052,8 @@ def serve(
         hosts = allowed_hosts(host, allow_host or [])
     except ValueError as e:
         raise InputError(f"--host/--allow-host: {e}") from None
-    mover = load(list(run_dirs or []), _device(device), readout)  # no run: both shipped kinds
+    # no run folder: both shipped kinds
+    mover = load(list(run_dirs or []), _device(device), readout, mirror_average)
     try:
         scenes, note = scene_examples_for_page(data_dir), ""
     except DataError as e:  # the page still works on its built-in world

@@ -333,6 +333,26 @@ class Batch:
             target=self.target * scale,  # (B, 3)
         )
 
+    def stacked(self, other: Batch) -> Batch:
+        """This batch's rows, then `other`'s (B + B', ...): the same instruction length and
+        world size, both with labels (and spelled masks) or both without."""
+
+        def cat(a: torch.Tensor | None, b: torch.Tensor | None) -> torch.Tensor | None:
+            if (a is None) != (b is None):
+                raise ValueError("one batch has block labels and the other has none")
+            return None if a is None or b is None else torch.cat([a, b])
+
+        return Batch(
+            words=torch.cat([self.words, other.words]),  # (B + B', L)
+            lengths=torch.cat([self.lengths, other.lengths]),
+            world=torch.cat([self.world, other.world]),  # (B + B', N, 3)
+            block_mask=torch.cat([self.block_mask, other.block_mask]),
+            source=torch.cat([self.source, other.source]),
+            target=torch.cat([self.target, other.target]),
+            labels=cat(self.labels, other.labels),  # (B + B', N, K)
+            spelled=cat(self.spelled, other.spelled),  # (B + B', N, L)
+        )
+
     def to(self, device: torch.device | str) -> Batch:
         return Batch(
             words=self.words.to(device),

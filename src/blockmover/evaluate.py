@@ -31,17 +31,27 @@ from blockmover.predict import (
     RunError,
     TrainedModel,
     load_run,
+    mirror_average_choice,
     predict,
+    read_both_ways,
     shipped_run,
 )
 
 
 def load_runs(
-    run_dirs: Sequence[str | Path], device: str | torch.device = "cpu", dataset: str = "blank"
+    run_dirs: Sequence[str | Path],
+    device: str | torch.device = "cpu",
+    dataset: str = "blank",
+    mirror_average: str | None = None,
 ) -> list[TrainedModel]:
     """Several run folders as ensemble members; they must share one vocabulary. None given means
-    the weights shipped for `dataset`'s worlds (`predict.shipped_run`)."""
-    members = [load_run(d, device) for d in (run_dirs or [shipped_run(dataset)])]
+    the weights shipped for `dataset`'s worlds (`predict.shipped_run`). `mirror_average`
+    (`none`, `every` or `sides`) reads every member's worlds that way (`model.mirror_average`;
+    None: each run's own)."""
+    choice = mirror_average_choice(mirror_average)  # checked before any weights are read
+    members = [
+        read_both_ways(load_run(d, device), choice) for d in (run_dirs or [shipped_run(dataset)])
+    ]
     for m in members[1:]:
         if m.vocab.words != members[0].vocab.words:
             raise RunError(

@@ -18,7 +18,7 @@ their elementwise median (`combine="median"`); `blockmover reproduce` picks betw
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, cast
@@ -40,15 +40,18 @@ from blockmover.placement import place, without_source
 
 __all__ = [
     "COMBINES",
+    "MIRROR_AVERAGES",
     "READOUTS",
     "Prediction",
     "RunError",
     "TrainedModel",
     "length_sorted_chunks",
     "load_run",
+    "mirror_average_choice",
     "outputs_of",
     "predict",
     "predicted_target",
+    "read_both_ways",
     "readout_choice",
     "run_model",
 ]
@@ -232,6 +235,32 @@ def readout_choice(readout: str | TargetReadout | None) -> TargetReadout | None:
             "(or none, for the run's own)"
         )
     return TargetReadout(str(readout))
+
+
+MIRROR_AVERAGES = tuple(choice.value for choice in MirrorAverage)
+"""The ways a prediction may read each world instead of the run's own `model.mirror_average`."""
+
+
+def mirror_average_choice(choice: str | MirrorAverage | None) -> MirrorAverage | None:
+    """A `model.mirror_average` asked for at prediction time, checked: None (each run's own),
+    `none`, `every` or `sides`; anything else is an InputError naming them."""
+    if choice is None:
+        return None
+    if str(choice) not in MIRROR_AVERAGES:
+        raise InputError(
+            f"the mirror average cannot be {str(choice)!r}: use one of "
+            f"{', '.join(MIRROR_AVERAGES)} (or leave it out, for the run's own)"
+        )
+    return MirrorAverage(str(choice))
+
+
+def read_both_ways(member: TrainedModel, choice: MirrorAverage | None) -> TrainedModel:
+    """The member reading each world as `choice` says (`model.mirror_average`; None: as its run
+    does). The weights are shared, not copied; only the prediction's arithmetic changes."""
+    if choice is None or choice == member.config.model.mirror_average:
+        return member
+    model_config = replace(member.config.model, mirror_average=choice)
+    return replace(member, config=replace(member.config, model=model_config))
 
 
 def member_readout(member: TrainedModel, readout: TargetReadout | None = None) -> TargetReadout:

@@ -54,6 +54,11 @@ class ModelOutput:
             **{k: v.float() for k, v in values.items() if v is not None and v.is_floating_point()},
         )
 
+    def rows(self, rows: slice) -> ModelOutput:
+        """The outputs of some rows of the batch (every field's first axis is the batch's)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return replace(self, **{k: v[rows] for k, v in values.items() if v is not None})
+
     @property
     def source_probs(self) -> torch.Tensor:
         return torch.softmax(self.need("source_logits"), dim=-1)  # (B, N)
@@ -135,8 +140,31 @@ def forward(
     the words that spell them. With `mirror_ids` (V,), each word's left/right mirror image
     (`data.mirror_table`), the model also reads the batch mirrored in x and the two readings
     are averaged (`mirror_averaged`), the source where `average` says (`SOURCE_BOTH_WAYS`;
-    `model.mirror_average`, beyond the paper)."""
-    out = model(
+    `model.mirror_average`, beyond the paper); in one pass over both for a batch of at most
+    half `ONE_PASS_ROWS` rows, else in two."""
+    if mirror_ids is None or average == MirrorAverage.NONE:
+        return _read(model, batch)
+    words = mirror_ids.to(batch.words.device)[batch.words]  # (B, L): each word's mirror image
+    flip = torch.ones(len(batch), dtype=torch.bool, device=batch.words.device)  # (B,)
+    mirrored = batch.mirrored(flip, words)
+    size = len(batch)
+    if 2 * size <= ONE_PASS_ROWS:  # the batch and its mirror image in one pass
+        pair = _read(model, batch.stacked(mirrored))  # (2B, ...)
+        out, other = pair.rows(slice(0, size)), pair.rows(slice(size, None))
+    else:
+        out, other = _read(model, batch), _read(model, mirrored)
+    both = mirror_averaged(out, other)
+    if out.source_logits is None or both.source_logits is None:
+        return both
+    rows = SOURCE_BOTH_WAYS[MirrorAverage(average)](batch.words, words)  # (B,)
+    return replace(
+        both, source_logits=torch.where(rows[:, None], both.source_logits, out.source_logits)
+    )
+
+
+def _read(model: ModelFamily, batch: Batch) -> ModelOutput:
+    """One reading: the model on the batch's inputs."""
+    return model(
         batch.words,
         batch.lengths,
         batch.world,
@@ -144,17 +172,16 @@ def forward(
         batch.labels,
         spelled=batch.spelled,
     )
-    if mirror_ids is None or average == MirrorAverage.NONE:
-        return out
-    words = mirror_ids.to(batch.words.device)[batch.words]  # (B, L): each word's mirror image
-    flip = torch.ones(len(batch), dtype=torch.bool, device=batch.words.device)  # (B,)
-    both = mirror_averaged(out, forward(model, batch.mirrored(flip, words)))
-    if out.source_logits is None or both.source_logits is None:
-        return both
-    rows = SOURCE_BOTH_WAYS[MirrorAverage(average)](batch.words, words)  # (B,)
-    return replace(
-        both, source_logits=torch.where(rows[:, None], both.source_logits, out.source_logits)
-    )
+
+
+ONE_PASS_ROWS = 64
+"""The most rows one pass reads both ways at once (`forward` with `mirror_ids`): a batch of at
+most half as many instructions runs with its mirror image stacked below it, one pass over both
+(one instruction at a time, the server, the API: the model's fixed cost per pass is paid once);
+a larger one runs as two passes, so `predict`'s and dev scoring's chunks of `data.CHUNK` rows
+(64) stay at 64 rows a pass, the size that keeps a chunk's maps in cache. The two ways round
+differently (products blocked differently), never more: `tests/test_mirror_average.py` holds
+them to the same sources and targets within 1e-4 m on dev."""
 
 
 SOURCE_BOTH_WAYS: dict[MirrorAverage, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
