@@ -169,8 +169,10 @@ def test_a_run_folder_answers_labeled_worlds_itself(tmp_path, monkeypatch):
     import blockmover.api as api
 
     monkeypatch.setattr(
-        api, "load_runs", lambda dirs, device="cpu", dataset="blank": _mover().members
+        api,
+        "load_runs",
+        lambda dirs, device="cpu", dataset="blank", mirror_average=None: _mover().members,
     )
-    monkeypatch.setattr(api, "shipped", lambda device="cpu": lambda: [])
+    monkeypatch.setattr(api, "shipped", lambda device="cpu", mirror_average=None: lambda: [])
     assert api.load(tmp_path)._load_labeled is None
     assert api.load()._load_labeled is not None
