@@ -216,6 +216,10 @@ def test_the_commands_read_the_shipped_best_one_way_when_asked(data_dir, tmp_pat
         lines[choice] = json.loads(result.stdout.strip().splitlines()[-1])
     assert lines[None]["mirror_average"] is None and lines["none"]["mirror_average"] == "none"
     assert lines["none"]["target_mean"] != lines[None]["target_mean"]  # best reads sides
+    import blockmover
+
+    assert blockmover.load().members[0].mirror_ids is not None
+    assert blockmover.load(mirror_average="none").members[0].mirror_ids is None
     for command in ("predict", "evaluate", "probe", "serve"):
         result = runner.invoke(app, [command, "--mirror-average", "both"])
         assert result.exit_code == 2, (command, result.output)
