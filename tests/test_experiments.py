@@ -51,7 +51,7 @@ def test_compare_runs_is_b_minus_a_paired_by_seed(monkeypatch) -> None:
         "B-0": _scored([1, 1, 1, 1, 0, 1], [1, 1, 1, 1, 1, 1], moves),
         "B-1": _scored([1, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 2], moves),
     }
-    monkeypatch.setattr(compare, "run_errors", lambda run, split, data_dir=None, dataset="blank", readout=None: runs[run])  # fmt: skip
+    monkeypatch.setattr(compare, "run_errors", lambda run, split, data_dir=None, dataset="blank", readout=None, mirror_average=None: runs[run])  # fmt: skip
     monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1, 0, 1, 0], bool))
     report = compare.compare_runs("A", "B", "dev", [0, 1])
     source, target = report["b_minus_a"]["source_acc"], report["b_minus_a"]["target_mean"]
@@ -71,7 +71,7 @@ def test_compare_on_the_labeled_data_scores_its_split(monkeypatch) -> None:
     moves = [("7_num0", 0), ("7_num0", 1), ("9_logo3", 0)]
     asked = []
 
-    def run_errors(run, split, data_dir=None, dataset="blank", readout=None):
+    def run_errors(run, split, data_dir=None, dataset="blank", readout=None, mirror_average=None):
         asked.append((run, split, dataset))
         return _scored([1, 1, 0] if run.startswith("B") else [1, 0, 0], [1, 1, 1], moves)
 
@@ -89,7 +89,7 @@ def test_compare_reads_one_run_two_ways(monkeypatch) -> None:
     moves = [("7_num0", 0), ("7_num0", 1), ("9_logo3", 0)]
     asked = []
 
-    def run_errors(run, split, data_dir=None, dataset="blank", readout=None):
+    def run_errors(run, split, data_dir=None, dataset="blank", readout=None, mirror_average=None):
         asked.append((run, readout))
         return _scored([1, 1, 0], [0.5, 1.0, 2.0] if readout == "grid" else [1, 1, 2], moves)
 
@@ -102,6 +102,38 @@ def test_compare_reads_one_run_two_ways(monkeypatch) -> None:
     assert report["b_minus_a"]["source_acc"][0] == 0  # a read-out leaves the source
     assert report["b_minus_a"]["target_mean"][0] == pytest.approx(-0.5 / 3)
     assert "F (grid): source acc" in compare.summary(report)[2]
+
+
+def test_compare_reads_one_run_both_ways_on_a_split_and_on_probes(monkeypatch) -> None:
+    moves = [("7_num0", 0), ("7_num0", 1), ("9_logo3", 0)]
+    asked, loaded = [], []
+
+    def run_errors(run, split, data_dir=None, dataset="blank", readout=None, mirror_average=None):
+        asked.append((run, mirror_average))
+        return _scored([1, 1, 0], [1, 1, 1] if mirror_average == "none" else [1, 1, 2], moves)
+
+    monkeypatch.setattr(compare, "run_errors", run_errors)
+    monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1], bool))
+    report = compare.compare_runs("F", "F", "dev", [0], mirror_averages=("none", None))
+    assert asked == [("F-0", "none"), ("F-0", None)]
+    assert report["F (mirror none)"]["target_mean"][0] == pytest.approx(1.0)
+    assert report["b_minus_a"]["target_mean"][0] == pytest.approx(1 / 3)
+
+    def probe_errors_of(run, probes, mirror_average=None):
+        loaded.append((run, mirror_average))
+        return {"source_correct": np.ones(len(probes)), "target_error": np.zeros(len(probes))}
+
+    monkeypatch.setattr(compare, "probe_errors_of", probe_errors_of)
+    report = compare.compare_probes("F", "F", [0], mirror_averages=(None, "every"))
+    assert loaded == [("F-0", None), ("F-0", "every")]
+    assert {"F", "F (mirror every)"} <= set(report)
+    assert compare.side_name("F", "grid", "none") == "F (grid, mirror none)"
+
+
+def test_compare_checks_the_mirror_averages_it_is_given() -> None:
+    for option in ("--mirror-average", "--baseline-mirror-average"):
+        result = CliRunner().invoke(app, ["compare", "A", "B", option, "both"])
+        assert result.exit_code == 2 and "mirror average cannot be 'both'" in result.output
 
 
 def test_compare_checks_the_readouts_it_is_given() -> None:

@@ -883,6 +883,20 @@ def compare_command(
             "--baseline-readout", help="Read A's targets by this read-out (as --readout)."
         ),
     ] = None,
+    mirror_average: Annotated[
+        str | None,
+        typer.Option(
+            "--mirror-average",
+            help="Read B's worlds this way (none, every or sides) instead of its runs' own "
+            "model.mirror_average; on a split or on --probes.",
+        ),
+    ] = None,
+    baseline_mirror_average: Annotated[
+        str | None,
+        typer.Option(
+            "--baseline-mirror-average", help="Read A's worlds this way (as --mirror-average)."
+        ),
+    ] = None,
 ) -> None:
     """Seed-paired comparison of runs B against runs A, with bootstrap intervals.
 
@@ -896,7 +910,7 @@ def compare_command(
     with heavy_imports():
         from blockmover.experiments import compare
         from blockmover.experiments.kfold import seeds_of
-        from blockmover.predict import readout_choice
+        from blockmover.predict import mirror_average_choice, readout_choice
 
     chosen = seeds_of(seeds)
     if curves:
@@ -912,13 +926,17 @@ def compare_command(
     readouts = (readout_choice(baseline_readout), readout_choice(readout))
     if any(readouts) and (probes or probe_file is not None):
         raise InputError("--readout and --baseline-readout compare on a split: drop --probes")
+    for choice in (baseline_mirror_average, mirror_average):
+        mirror_average_choice(choice)
+    mirrors = (baseline_mirror_average, mirror_average)  # checked above
     if probes or probe_file is not None:
         from blockmover.probes import SHIPPED
 
-        report = compare.compare_probes(a, b, chosen, folds, probe_file or SHIPPED, data_dir)
+        file = probe_file or SHIPPED
+        report = compare.compare_probes(a, b, chosen, folds, file, data_dir, mirrors)
     else:
         asked = (baseline_readout, readout)  # checked above
-        report = compare.compare_runs(a, b, split, chosen, folds, data_dir, dataset, asked)
+        report = compare.compare_runs(a, b, split, chosen, folds, data_dir, dataset, asked, mirrors)
     if as_json:
         typer.echo(json.dumps(report, indent=1))
     else:

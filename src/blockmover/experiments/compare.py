@@ -83,39 +83,54 @@ def compare_runs(
     data_dir: str | Path | None = None,
     dataset: str = "blank",
     readouts: tuple[str | None, str | None] = (None, None),
+    mirror_averages: tuple[str | None, str | None] = (None, None),
 ) -> dict[str, Any]:
     """Runs `A-S` against `B-S` on `split` of `dataset` (with `folds`, `A-foldF-S` on their
     held-out folds of blank train):
     each side's mean ± std over seeds, B - A with intervals over moves (`b_minus_a`) and over
     scenes (`b_minus_a_scene_interval`), and the target mean split by whether the target
     touches a block. `readouts` reads A's and B's targets by a read-out other than their runs'
-    own (None: the run's own), so that one run read two ways is a pair of arms; a side read so
-    is named `PREFIX (READOUT)` in the report."""
+    own (None: the run's own), and `mirror_averages` reads each side's worlds so
+    (`model.mirror_average`), so that one run read two ways is a pair of arms; a side read so
+    is named `PREFIX (READOUT, mirror CHOICE)` in the report (`side_name`)."""
     seeds = list(seeds)
-    sides = (("a", a, readouts[0]), ("b", b, readouts[1]))
+    sides = (("a", a, readouts[0], mirror_averages[0]), ("b", b, readouts[1], mirror_averages[1]))
     if folds:
         split = "heldout"
         scored = {
             side: [
                 concatenated(
                     [
-                        run_errors(f"{prefix}-fold{f}-{s}", "heldout", data_dir, readout=readout)
+                        run_errors(
+                            f"{prefix}-fold{f}-{s}",
+                            "heldout",
+                            data_dir,
+                            readout=readout,
+                            mirror_average=mirror,
+                        )
                         for f in range(folds)
                     ]
                 )
                 for s in seeds
             ]
-            for side, prefix, readout in sides
+            for side, prefix, readout, mirror in sides
         }
     else:
         scored = {
             side: [
-                run_errors(f"{prefix}-{s}", split, data_dir, dataset=dataset, readout=readout)
+                run_errors(
+                    f"{prefix}-{s}",
+                    split,
+                    data_dir,
+                    dataset=dataset,
+                    readout=readout,
+                    mirror_average=mirror,
+                )
                 for s in seeds
             ]
-            for side, prefix, readout in sides
+            for side, prefix, readout, mirror in sides
         }
-    a, b = (f"{prefix} ({readout})" if readout else prefix for _, prefix, readout in sides)
+    a, b = (side_name(prefix, readout, mirror) for _, prefix, readout, mirror in sides)
     moves = scored["a"][0].moves
     if not all(r.moves == moves for side in scored.values() for r in side):
         raise ValueError("the runs were scored on different examples")
@@ -146,11 +161,21 @@ def compare_runs(
     return report
 
 
-def probe_errors_of(run: str, probes: list[Probe]) -> dict[str, np.ndarray]:
-    """(P,) source correct and target distance (block lengths) of one run on `probes`."""
+def side_name(prefix: str, readout: str | None = None, mirror_average: str | None = None) -> str:
+    """A side's name in a report: its prefix, with how it was read when not as its runs were."""
+    asked = [readout or "", f"mirror {mirror_average}" if mirror_average else ""]
+    return f"{prefix} ({', '.join(a for a in asked if a)})" if any(asked) else prefix
+
+
+def probe_errors_of(
+    run: str, probes: list[Probe], mirror_average: str | None = None
+) -> dict[str, np.ndarray]:
+    """(P,) source correct and target distance (block lengths) of one run on `probes`, each
+    world read as `mirror_average` says (None: as the run reads it)."""
     from blockmover.api import load
 
-    source, dist = probe_errors(probes, load(run).predict_many)
+    mover = load(run) if mirror_average is None else load(run, mirror_average=mirror_average)
+    source, dist = probe_errors(probes, mover.predict_many)
     return {"source_correct": source, "target_error": dist}
 
 
@@ -161,12 +186,14 @@ def compare_probes(
     folds: int = 0,
     file: str | Path = SHIPPED,
     data_dir: str | Path | None = None,
+    mirror_averages: tuple[str | None, str | None] = (None, None),
 ) -> dict[str, Any]:
     """Runs `A-S` against `B-S` on a probe file. Without `folds` each run answers the probes of
     dev worlds; with `folds=K` run `A-foldF-S` answers the probes of the train scenes its fold
     held out (`data.split_folds`), so every train-world probe is answered by a model that never
     saw its world (nor, then, templated sentences in it). `b_minus_a` holds each metric's B - A,
-    its interval over start states and its interval over scenes."""
+    its interval over start states and its interval over scenes. `mirror_averages` reads A's
+    and B's worlds as `compare_runs` does."""
     seeds = list(seeds)
     probes = read_probes(Path(file))
     if folds:  # fold f's runs answer the probes of the train scenes fold f held out
@@ -178,20 +205,20 @@ def compare_probes(
         parts = [[p for p in probes if p.split == "dev"]]
         names = [[f"{{}}-{s}"] for s in seeds]
     ordered = [p for part in parts for p in part]
-    scored = {
-        prefix: [
-            {
-                key: np.concatenate(
-                    [
-                        probe_errors_of(n.format(prefix), part)[key]
-                        for n, part in zip(row, parts, strict=True)
-                    ]
-                )
-                for _, key in KEYS
-            }
-            for row in names
+    sides = ((a, mirror_averages[0]), (b, mirror_averages[1]))
+    a, b = (side_name(prefix, None, mirror) for prefix, mirror in sides)
+
+    def answered(prefix: str, mirror: str | None, row: list[str]) -> dict[str, np.ndarray]:
+        """One seed's runs of a side on their parts, each run asked once: (P,) per key."""
+        runs = [
+            probe_errors_of(n.format(prefix), part, mirror)
+            for n, part in zip(row, parts, strict=True)
         ]
-        for prefix in (a, b)
+        return {key: np.concatenate([r[key] for r in runs]) for _, key in KEYS}
+
+    scored = {
+        side_name(prefix, None, mirror): [answered(prefix, mirror, row) for row in names]
+        for prefix, mirror in sides
     }
     report: dict[str, Any] = {"file": str(file), "probes": len(ordered), "seeds": seeds}
     for prefix, runs in scored.items():

@@ -69,15 +69,18 @@ def run_errors(
     device: str = "cpu",
     dataset: str = "blank",
     readout: str | None = None,
+    mirror_average: str | None = None,
 ) -> Scored:
     """A run's per-example errors on a split of `dataset`, from `eval-{split}.json` (labeled:
-    `eval-labeled-{split}.json`; a `readout` other than the run's own: `eval-{split}-{readout}.json`)
+    `eval-labeled-{split}.json`; a `readout` other than the run's own: `eval-{split}-{readout}.json`;
+    a `mirror_average` other than the run's own: `eval-{split}[-{readout}]-mirror-{choice}.json`)
     when it is newer than `best.safetensors`, else computed and cached there."""
     from blockmover.evaluate import evaluate_members, load_runs
 
     folder = Path(folder)
     name = f"eval-{split}" if dataset == "blank" else f"eval-{dataset}-{split}"
-    cache = folder / (f"{name}-{readout}.json" if readout else f"{name}.json")
+    name += f"-{readout}" if readout else ""
+    cache = folder / (f"{name}-mirror-{mirror_average}.json" if mirror_average else f"{name}.json")
     if cache.exists() and cache.stat().st_mtime >= (folder / BEST).stat().st_mtime:
         saved = json.loads(cache.read_text())
         if saved.get("format") == EVAL_FORMAT:
@@ -86,7 +89,7 @@ def run_errors(
                 {k: np.asarray(v) for k, v in saved["errors"].items()},
                 [(m[0], int(m[1])) for m in saved["examples"]],
             )
-    members = load_runs([folder], device)
+    members = load_runs([folder], device, mirror_average=mirror_average)
     result = evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
     examples = [[ex.scene, ex.start, ex.note] for ex in result.examples]
     errors = {k: v.tolist() for k, v in result.errors.items()}
