@@ -1052,6 +1052,7 @@ def serve(
     """Serve an interactive page: load a dev/test scene or drag blocks, type, see the prediction.
 
     --readout sets the read-out the page starts with; the page can switch it per prediction.
+    --mirror-average sets how every prediction reads its world (none: once, the faster).
     """
     with heavy_imports():
         from blockmover.predict import mirror_average_choice, readout_choice
