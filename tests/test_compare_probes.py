@@ -23,7 +23,7 @@ def test_kfold_runs_answer_their_held_out_worlds_and_the_difference_is_b_minus_a
     probes = {(p.instruction, str(p.world)): p for p in read_probes(SHIPPED)}
     asked: dict[str, list] = {}
 
-    def fake_load(run: str):
+    def fake_load(run: str, mirror_average=None):
         """A: never the source, the target one block off; B: always right."""
         right = run.startswith("B")
 

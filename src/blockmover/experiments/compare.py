@@ -174,8 +174,7 @@ def probe_errors_of(
     world read as `mirror_average` says (None: as the run reads it)."""
     from blockmover.api import load
 
-    mover = load(run) if mirror_average is None else load(run, mirror_average=mirror_average)
-    source, dist = probe_errors(probes, mover.predict_many)
+    source, dist = probe_errors(probes, load(run, mirror_average=mirror_average).predict_many)
     return {"source_correct": source, "target_error": dist}
 
 
@@ -217,8 +216,8 @@ def compare_probes(
         return {key: np.concatenate([r[key] for r in runs]) for _, key in KEYS}
 
     scored = {
-        side_name(prefix, None, mirror): [answered(prefix, mirror, row) for row in names]
-        for prefix, mirror in sides
+        name: [answered(prefix, mirror, row) for row in names]
+        for name, (prefix, mirror) in zip((a, b), sides, strict=True)
     }
     report: dict[str, Any] = {"file": str(file), "probes": len(ordered), "seeds": seeds}
     for prefix, runs in scored.items():

@@ -16,6 +16,7 @@ from torch import nn
 
 from blockmover.config import LossConfig, MirrorAverage, TargetLoss, TargetReadout
 from blockmover.constants import BLOCK_LENGTH, LABELED_GRID
+from blockmover.data import CHUNK
 
 if TYPE_CHECKING:
     from blockmover.data import Batch
@@ -174,12 +175,12 @@ def _read(model: ModelFamily, batch: Batch) -> ModelOutput:
     )
 
 
-ONE_PASS_ROWS = 64
+ONE_PASS_ROWS = CHUNK
 """The most rows one pass reads both ways at once (`forward` with `mirror_ids`): a batch of at
 most half as many instructions runs with its mirror image stacked below it, one pass over both
 (one instruction at a time, the server, the API: the model's fixed cost per pass is paid once);
 a larger one runs as two passes, so `predict`'s and dev scoring's chunks of `data.CHUNK` rows
-(64) stay at 64 rows a pass, the size that keeps a chunk's maps in cache. The two ways round
+stay at that many rows a pass, the size that keeps a chunk's maps in cache. The two ways round
 differently (products blocked differently), never more: `tests/test_mirror_average.py` holds
 them to the same sources and targets within 1e-4 m on dev."""
 
