@@ -188,10 +188,13 @@ class Grammar:
     references: dict = field(default_factory=dict)
 
 
-def _more(table: dict, extra: dict) -> dict:
+def _more(table: dict, extra: dict, distinct: bool = False) -> dict:
     """`table` with each entry's phrasings extended by `extra[name]` (a tuple of phrasings) or,
-    for a name not in `table`, `extra[name]` (a whole entry) added."""
+    for a name not in `table`, `extra[name]` (a whole entry) added; `distinct` drops an entry's
+    repeated phrasings (the first kept)."""
     merged = {name: (phrases + extra.get(name, ()), fn) for name, (phrases, fn) in table.items()}
+    if distinct:
+        merged = {name: (tuple(dict.fromkeys(p)), fn) for name, (p, fn) in merged.items()}
     merged.update({name: entry for name, entry in extra.items() if name not in table})
     return merged
 
@@ -395,10 +398,158 @@ the tallest stack, a block described through its neighbour (left, right, above, 
 a described block), and offsets of one and two spaces on every side."""
 
 
+_SIDES = ("left", "right")
+_EDGES = ("left", "right", "top", "bottom")
+_RANKS = (("second", "2nd"), ("third", "3rd"), ("fourth", "4th"))
+_SIDE_WORDS = (("left", ("to the left of", "left of")), ("right", ("to the right of", "right of")))
+_NEAR = _SIDE_WORDS + (("above", ("above",)), ("below", ("below",)))
+_VARIED_DESCRIPTORS = {
+    **{
+        f"{side}most": (
+            f"the block farthest to the {side}",
+            f"the block all the way to the {side}",
+            f"the block which is furthest {side}",
+            f"the block most to the {side}",
+            f"the furthest {side} block",
+        )
+        for side in _SIDES
+    },
+    **{
+        f"{edge}most": (
+            f"the block farthest toward the {edge}",
+            f"the block nearest to the {edge}",
+            f"the block which is closest to the {edge}",
+            f"the block most to the {edge}",
+            f"the {edge} most block",
+        )
+        for edge in ("top", "bottom")
+    },
+    "centre": (
+        "the block closest to the centre",
+        "the block nearest to the center",
+        "the block which is closest to the middle",
+        "the block in the center",
+        "the centre block",
+        "the block in the centre",
+    ),
+    **{  # the second, third and fourth block from each edge
+        f"{rank}-{edge}": (
+            f"the {short} block from the {edge}",
+            f"the {rank} block counting from the {edge}",
+            f"the block which is {rank} from the {edge}",
+        )
+        + (
+            (f"the {rank} {edge}most block", f"the {short} {edge}most block")
+            if edge in _SIDES
+            else ()
+        )
+        for rank, short in _RANKS
+        for edge in _EDGES
+    },
+    **{
+        f"{side}-{row}": (
+            f"the {side}most block on {words}",
+            f"the block furthest {side} in {words}",
+            f"the block farthest to the {side} in {words}",
+        )
+        for side in _SIDES
+        for row, words in (
+            ("top-row", "the row nearest the top"),
+            ("bottom-row", "the row nearest the bottom"),
+            ("second-top-row", "the 2nd row from the top"),
+            ("second-bottom-row", "the 2nd row from the bottom"),
+        )
+    },
+    **{
+        f"{v}-{h}-corner": (
+            f"the block nearest to the {v} {h} corner",
+            f"the block which is closest to the {v} {h} corner",
+            f"the block by the {v} {h} corner",
+            f"the {v} {h} corner block",
+        )
+        for v in ("top", "bottom")
+        for h in _SIDES
+    },
+    "tallest-stack": (
+        "the top block on the tallest stack",
+        "the topmost block of the tallest stack",
+        "the block on the highest stack",
+        "the block stacked highest",
+    ),
+}
+_VARIED_RELATIONS = {
+    **{  # one block away on each side of the board
+        name: tuple(
+            phrase.format(side=side)
+            for phrase in ("just {side}", "a block {side}", "one unit {side}", "one spot {side}")
+            for side in sides
+        )
+        for name, sides in _NEAR
+    },
+    "on": ("stacked on top of", "onto the top of", "resting on", "directly on top of"),
+    **{  # two blocks away
+        f"{name}-2": tuple(
+            phrase.format(side=sides[0])
+            for phrase in ("two units {side}", "two spots {side}", "2 blocks {side}")
+            + ("two block lengths {side}",)
+        )
+        for name, sides in _NEAR
+    },
+}
+VARIED = Grammar(
+    descriptors=_more(CAREFUL.descriptors, _VARIED_DESCRIPTORS, distinct=True),
+    relations=_more(CAREFUL.relations, _VARIED_RELATIONS, distinct=True),
+    templates=CAREFUL.templates
+    + (
+        "set {s} {r} {t}",
+        "position {s} {r} {t}",
+        "bring {s} {r} {t}",
+        "carry {s} {r} {t}",
+        "relocate {s} {r} {t}",
+        "now move {s} {r} {t}",
+        "can you move {s} {r} {t}",
+        "take {s} and move it {r} {t}",
+        "get {s} and put it {r} {t}",
+        "pick {s} up and move it {r} {t}",
+        "{s} needs to be {r} {t}",
+        "{s} must be moved {r} {t}",
+        "{s} moves {r} {t}",
+        "lay {s} {r} {t}",
+    ),
+    careful=True,
+    neighbours=_more(
+        CAREFUL.neighbours,
+        {
+            "left-of": ("directly to the left of", "immediately left of", "which is just left of"),
+            "right-of": (
+                "directly to the right of",
+                "immediately right of",
+                "which is just right of",
+            ),
+            "above": ("directly above", "which is just above"),
+            "below": ("directly below", "which is just below"),
+            "under": ("directly under", "which is under", "directly beneath"),
+        },
+        distinct=True,
+    ),
+    references={
+        "tallest-stack": CAREFUL.references["tallest-stack"]
+        + ("the biggest stack", "the tallest pile", "the largest stack")
+    },
+)
+"""The careful grammar's kinds, each in about twice the phrasings and templates (beyond the
+paper): the same descriptors, relations and neighbours, so the same blocks, targets and share
+of kinds. Its additions share no phrasing or template, and no word outside the careful
+grammar, with the paraphrased grammars below, which stay a measure of phrasings never trained
+on (tests/test_beyond.py). "right" is never an intensifier here ("right above"): the mirror
+augmentation would read it as a side."""
+
+
 GRAMMARS = {
     SyntheticGrammar.BASE: Grammar(DESCRIPTORS, RELATIONS, TEMPLATES),
     SyntheticGrammar.EXTENDED: EXTENDED,
     SyntheticGrammar.CAREFUL: CAREFUL,
+    SyntheticGrammar.VARIED: VARIED,
 }
 """`train.synthetic_grammar` -> its Grammar. `base` is the shipped probe set's own."""
 
