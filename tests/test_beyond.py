@@ -698,3 +698,65 @@ def test_a_core_share_keeps_the_extended_kinds_common_in_the_careful_grammar() -
             assert low <= sum(_is_core(p.kind) for p in mine) <= high
     drawn = build_probes({"train": worlds}, 10, 0, False, careful)  # 0: alike from all kinds
     assert sum(_is_core(p.kind) for p in drawn) < 0.4 * len(drawn)
+
+
+def _phrasings(grammar) -> set[str]:
+    tables = (grammar.descriptors, grammar.relations, grammar.neighbours)
+    found = {phrase for table in tables for phrases, _ in table.values() for phrase in phrases}
+    return (
+        found
+        | {p for phrases in grammar.references.values() for p in phrases}
+        | set(grammar.templates)
+    )
+
+
+def test_the_varied_grammar_adds_words_the_paraphrased_grammars_never_use() -> None:
+    """`varied` holds every careful phrasing and more, none of them (nor any of their words
+    the careful grammar lacks) the paraphrased grammars': those stay phrasings never trained
+    on."""
+    import re
+
+    from blockmover.grammar import CAREFUL, CAREFUL_PARAPHRASED, PARAPHRASED, VARIED
+
+    def words(phrases: set[str]) -> set[str]:
+        return {w for p in phrases for w in re.findall(r"[a-z0-9]+", p)}
+
+    careful, varied = _phrasings(CAREFUL), _phrasings(VARIED)
+    paraphrased = _phrasings(PARAPHRASED) | _phrasings(CAREFUL_PARAPHRASED)
+    added = varied - careful
+    assert careful <= varied and len(added) > len(careful)
+    assert not added & paraphrased
+    assert not words(added) & (words(paraphrased) - words(careful))
+    for table in (VARIED.descriptors, VARIED.relations, VARIED.neighbours):
+        for phrases, _ in table.values():
+            assert len(set(phrases)) == len(phrases)  # each phrasing drawn as often as another
+    # "right" only ever names a side, so the mirror augmentation may swap it.
+    assert not any(re.search(r"\bright (above|below|under|beneath|on top)\b", p) for p in added)
+
+
+def test_the_varied_grammar_asks_the_careful_questions_in_more_words() -> None:
+    """Same kinds, blocks and targets as the careful grammar, and in canonical phrasing the
+    very same sentences; drawn, its sentences use the added phrasings."""
+    from blockmover.config import SyntheticGrammar
+    from blockmover.grammar import GRAMMARS
+
+    careful, varied = GRAMMARS[SyntheticGrammar.CAREFUL], GRAMMARS[SyntheticGrammar.VARIED]
+    assert varied.descriptors.keys() == careful.descriptors.keys()
+    assert varied.relations.keys() == careful.relations.keys()
+    assert varied.neighbours.keys() == careful.neighbours.keys()
+    rng = np.random.default_rng(3)
+    world = np.c_[rng.uniform(-5, 5, 10) * L, np.full(10, TABLE_Y), rng.uniform(-5, 5, 10) * L]
+    world[9] = world[8] + [0.0, L, 0.0]  # a stack of two
+
+    def asked(grammar, canonical: bool) -> list:
+        found = probes_of_world(
+            "train", "t", 0, world, np.random.default_rng(0), canonical, grammar
+        )
+        return [(p.kind, p.source, p.target, p.instruction) for p in found]
+
+    assert asked(varied, True) == asked(careful, True)
+    drawn_careful, drawn_varied = asked(careful, False), asked(varied, False)
+    assert [row[:3] for row in drawn_varied] == [row[:3] for row in drawn_careful]
+    careful_texts = {row[3] for row in drawn_careful}
+    new = [row[3] for row in drawn_varied if row[3] not in careful_texts]
+    assert len(new) > 0.5 * len(drawn_varied)
