@@ -224,3 +224,22 @@ def test_the_commands_read_the_shipped_best_one_way_when_asked(data_dir, tmp_pat
         result = runner.invoke(app, [command, "--mirror-average", "both"])
         assert result.exit_code == 2, (command, result.output)
         assert "error:" in result.output and "none, every, sides" in result.output
+
+
+def test_a_result_says_how_its_world_was_read(toy: tuple) -> None:
+    """`Result.mirror_average` (and so the server's answer) names the members' reading, and
+    `mixed` for an ensemble of runs that read differently."""
+    from blockmover.api import BlockMover
+    from blockmover.predict import read_both_ways
+
+    cfg, vocab, _, model, _ = toy
+    one_way = dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, mirror_average=MirrorAverage.NONE)
+    )
+    member = TrainedModel(None, one_way, vocab, model, 0)  # type: ignore[arg-type]
+    sides = read_both_ways(member, MirrorAverage.SIDES)
+    world = [[0.0, 0.0762, 0.0], [0.3, 0.0762, 0.1], [-0.2, 0.0762, 0.3]]
+    for members, reading in (([member], "none"), ([sides], "sides"), ([member, sides], "mixed")):
+        result = BlockMover(members).predict(world, "move the left block right")
+        assert result.mirror_average == reading
+        assert result.to_dict()["mirror_average"] == reading

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from blockmover import worlds
-from blockmover.config import TargetReadout
+from blockmover.config import MirrorAverage, TargetReadout
 from blockmover.constants import LABELED_TABLE_Y, MAX_BLOCKS, TABLE_Y
 from blockmover.data import collate
 from blockmover.errors import InputError
@@ -57,6 +57,8 @@ class Result:
     source_word_weights: list[float] | None = None  # dual attention: a_{source, t} over words
     reference_word_weights: list[float] | None = None
     readout: str = TargetReadout.EXPECTATION.value  # the read-out used (`predict.READOUTS`)
+    mirror_average: str = MirrorAverage.NONE.value  # how the world was read: as given (none),
+    # or also mirrored left to right, the readings averaged (every, sides; `model.mirror_average`)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,6 +68,13 @@ def check_world(world: object) -> np.ndarray:
     """A list of [x, y, z] -> (N, 3) float array, or `WorldError` (a ValueError) saying which
     block and coordinate is wrong and what is allowed (`blockmover.worlds.check_world`)."""
     return np.asarray(worlds.check_world(world), dtype=np.float64)
+
+
+def _reading(members: list[TrainedModel]) -> str:
+    """How the members read each world (`model.mirror_average`): their common value, or
+    `mixed` for an ensemble whose runs read differently."""
+    readings = {MirrorAverage(m.config.model.mirror_average).value for m in members}
+    return readings.pop() if len(readings) == 1 else "mixed"
 
 
 def _target_mode(readout: TargetReadout) -> str:
@@ -99,6 +108,7 @@ class BlockMover:
         # The read-out names the mode (`loss.readout`; a sampling model may be read by E[R]).
         self.readout = self.readout_asked or readout_of(members[0].config.loss)
         self.target_mode = _target_mode(self.readout)
+        self.mirror_average = _reading(members)
         self._load_labeled = labeled
         self._labeled: BlockMover | None = None
 
@@ -215,6 +225,7 @@ class BlockMover:
                     words=words,
                     labels=named[i],
                     readout=used.value,
+                    mirror_average=self.mirror_average,
                     **weights,
                 )
             )

@@ -105,6 +105,9 @@ def _check_instruction(instruction: str) -> str:
 Readout = Literal["expectation", "most-probable", "grid"]
 """How the target is read (`blockmover.predict.READOUTS`): E[R] + mu_o, the most probable
 reference + mu_o, or E[R] + mu_o snapped to the labeled data's lattice."""
+Reading = Literal["none", "every", "sides", "mixed"]
+"""How the world was read (`api.Result.mirror_average`): as given, or also mirrored left to
+right and the readings averaged (`model.mirror_average`); `mixed` for an ensemble of both."""
 
 
 class PredictRequest(BaseModel):
@@ -144,6 +147,7 @@ class PredictResponse(BaseModel):
     target: Block
     placed_target: Block | None = None
     readout: Readout | None = None  # the read-out the target was read by
+    mirror_average: Reading | None = None  # how the world was read (`serve --mirror-average`)
     unknown_words: list[str] = []
     elapsed_ms: Coordinate
 
