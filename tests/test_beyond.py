@@ -760,3 +760,44 @@ def test_the_varied_grammar_asks_the_careful_questions_in_more_words() -> None:
     careful_texts = {row[3] for row in drawn_careful}
     new = [row[3] for row in drawn_varied if row[3] not in careful_texts]
     assert len(new) > 0.5 * len(drawn_varied)
+
+
+def test_word_dropout_reads_words_as_unknown_and_never_padding() -> None:
+    from blockmover.augment import drop_words
+
+    words = torch.tensor([[5, 6, 7, 8, PAD, PAD], [9, 5, PAD, PAD, PAD, PAD]] * 200)  # (400, 6)
+    batch = Batch(words, (words != PAD).sum(1), torch.zeros(400, 2, 3), torch.ones(400, 2, dtype=torch.bool), torch.zeros(400, dtype=torch.long), torch.zeros(400, 3))  # fmt: skip
+    dropped = drop_words(batch, 0.25, torch.Generator().manual_seed(0))
+    changed = dropped.words != words
+    assert torch.all(dropped.words[changed] == UNK)
+    assert torch.all(dropped.words[words == PAD] == PAD)
+    assert 0.2 < changed.sum().item() / (words != PAD).sum().item() < 0.3
+    kept = drop_words(batch, 0.0, torch.Generator().manual_seed(0))
+    assert torch.equal(kept.words, words)
+
+
+def test_a_training_epoch_drops_words_only_when_asked() -> None:
+    """`train.word_dropout` reaches the training step; at 0 (every shipped config) the step
+    draws nothing more, so its losses are the same as before the key existed."""
+    from toys import tiny_config, toy_batch
+
+    from blockmover.losses import Criterion, annealing_schedule
+    from blockmover.model import build_model
+    from blockmover.optim import Adam
+    from blockmover.train import _train_epoch
+
+    def epoch(extra: list[str]) -> dict:
+        torch.manual_seed(0)
+        vocab, batch = toy_batch(8)
+        cfg = tiny_config("full", ["train.batch_size=4", *extra])
+        model = build_model(cfg.model, len(vocab))
+        criterion = Criterion(cfg.loss, model.sentence_dim)
+        optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
+        stage = annealing_schedule(cfg.loss, 1)[0]
+        generator = torch.Generator().manual_seed(0)
+        cpu = torch.device("cpu")
+        return _train_epoch(model, criterion, optimizer, batch, cfg, stage, generator, cpu)
+
+    base = epoch([])
+    assert epoch(["train.word_dropout=0.0"]) == base
+    assert epoch(["train.word_dropout=0.5"]) != base

@@ -17,10 +17,10 @@ import torch
 
 from blockmover.config import GlobalNoise, SyntheticGrammar, TrainConfig
 from blockmover.constants import BLOCK_LENGTH
-from blockmover.data import PAD, Batch, Example, vertical_mirror_table
+from blockmover.data import PAD, UNK, Batch, Example, vertical_mirror_table
 from blockmover.grammar import GRAMMARS, build_probes
 
-__all__ = ["VerticalMirror", "add_noise", "mirror_batch", "synthetic_examples"]
+__all__ = ["VerticalMirror", "add_noise", "drop_words", "mirror_batch", "synthetic_examples"]
 
 
 def add_noise(
@@ -47,6 +47,16 @@ def mirror_batch(
     front of" name the image's +z and the stack's top alike)."""
     flip = torch.rand(len(batch), generator=generator) < p  # (B,)
     return batch.mirrored(flip, mirror_ids[batch.words], axis=0)
+
+
+def drop_words(batch: Batch, p: float, generator: torch.Generator) -> Batch:
+    """Beyond the paper (`train.word_dropout`): each word of each sentence, with probability
+    p, read as the unknown word (word dropout, Iyyer et al. 2015). With every train word in the
+    vocabulary the unknown word's embedding is otherwise never trained, so a word the model
+    never saw ("please", "supporting") reads as noise; trained so, it reads as a word to get
+    by without. A block's label stays spelled where the sentence spelled it (`Batch.spelled`)."""
+    drop = (torch.rand(batch.words.shape, generator=generator) < p) & batch.word_mask  # (B, L)
+    return dataclasses.replace(batch, words=batch.words.masked_fill(drop, UNK))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -340,6 +340,9 @@ class TrainConfig:
     # Beyond the paper: probability of the z mirror of a labeled example, vertical words swapped
     # (augment.VerticalMirror); blank examples are never mirrored in z.
     mirror_vertical: float = 0.0
+    # Beyond the paper: probability that a training word reads as the unknown word
+    # (augment.drop_words), drawn afresh each step.
+    word_dropout: float = 0.0
     synthetic: int = 0
     synthetic_grammar: SyntheticGrammar = SyntheticGrammar.BASE
     # The share of each world's templated instructions drawn from the extended grammar's kinds
@@ -431,6 +434,7 @@ RANGES: dict[str, Range] = {
     "train.threads": Range(0, 4096),  # 0: torch's default
     "train.mirror": Range(0, 1),
     "train.mirror_vertical": Range(0, 1),
+    "train.word_dropout": Range(0, 1, high_open=True),
     "train.synthetic": Range(0, 1000),
     "train.synthetic_core": Range(0, 1),
     "train.average_from": Range(0, 100_000),

@@ -23,7 +23,13 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from torch import nn
 
-from blockmover.augment import VerticalMirror, add_noise, mirror_batch, synthetic_examples
+from blockmover.augment import (
+    VerticalMirror,
+    add_noise,
+    drop_words,
+    mirror_batch,
+    synthetic_examples,
+)
 from blockmover.checkpoint import (
     BEST,
     LAST,
@@ -353,6 +359,8 @@ def _train_epoch(
             batch = mirror_batch(batch, mirror_ids, cfg.train.mirror, generator)
         if vertical is not None:
             batch = vertical(batch, cfg.train.mirror_vertical, generator)
+        if cfg.train.word_dropout > 0:  # no draw at 0: the paper's configs keep their stream
+            batch = drop_words(batch, cfg.train.word_dropout, generator)
         gold = reference_gold(batch, cfg)  # from the world before the noise
         world, target = add_noise(batch.world, batch.target, cfg.train, generator)
         batch = dataclasses.replace(batch, world=world, target=target).to(device)
