@@ -520,14 +520,15 @@ VARIED = Grammar(
     neighbours=_more(
         CAREFUL.neighbours,
         {
-            "left-of": ("directly to the left of", "immediately left of", "which is just left of"),
-            "right-of": (
-                "directly to the right of",
-                "immediately right of",
-                "which is just right of",
-            ),
-            "above": ("directly above", "which is just above"),
-            "below": ("directly below", "which is just below"),
+            **{
+                f"{side}-of": (
+                    f"directly to the {side} of",
+                    f"immediately {side} of",
+                    f"which is just {side} of",
+                )
+                for side in _SIDES
+            },
+            **{side: (f"directly {side}", f"which is just {side}") for side in ("above", "below")},
             "under": ("directly under", "which is under", "directly beneath"),
         },
         distinct=True,
