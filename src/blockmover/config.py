@@ -206,7 +206,7 @@ class SyntheticGrammar(Choice):
     BASE = "base"  # the probe set's grammar: 9 descriptors, left / right / on, 4 templates
     EXTENDED = "extended"  # + more phrasings, third from an edge, rows, above / below, templates
     CAREFUL = "careful"  # + every clear block, corners, neighbours, stack tops, two spaces
-    VARIED = "varied"  # the careful kinds in about three times the phrasings and templates
+    VARIED = "varied"  # the careful kinds in about twice the phrasings and templates
 
 
 class LabelSpelling(Choice):
