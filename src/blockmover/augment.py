@@ -52,9 +52,9 @@ def mirror_batch(
 def drop_words(batch: Batch, p: float, generator: torch.Generator) -> Batch:
     """Beyond the paper (`train.word_dropout`): each word of each sentence, with probability
     p, read as the unknown word (word dropout, Iyyer et al. 2015). With every train word in the
-    vocabulary the unknown word's embedding is otherwise never trained, so a word the model
-    never saw ("please", "supporting") reads as noise; trained so, it reads as a word to get
-    by without. A block's label stays spelled where the sentence spelled it (`Batch.spelled`)."""
+    vocabulary the unknown word's embedding is otherwise never trained, and a word the model
+    never saw ("please", "supporting") reads as that untrained vector. A block's label stays
+    spelled where the sentence spelled it (`Batch.spelled`)."""
     drop = (torch.rand(batch.words.shape, generator=generator) < p) & batch.word_mask  # (B, L)
     return dataclasses.replace(batch, words=batch.words.masked_fill(drop, UNK))
 

@@ -336,6 +336,12 @@ _FOURTH = {
         ("bottom", 2, False),
     )
 }
+_NEAR = (  # each side of the board: its words after a distance ("two spaces left of"), its step
+    ("left", ("to the left of", "left of"), [-1.0, 0.0, 0.0]),
+    ("right", ("to the right of", "right of"), [1.0, 0.0, 0.0]),
+    ("above", ("above",), [0.0, 0.0, 1.0]),
+    ("below", ("below",), [0.0, 0.0, -1.0]),
+)
 _TWO_SPACES = {
     f"{name}-2": (
         tuple(
@@ -345,12 +351,7 @@ _TWO_SPACES = {
         ),
         np.array(offset) * 2.0,
     )
-    for name, sides, offset in (
-        ("left", ("to the left of", "left of"), [-1.0, 0.0, 0.0]),
-        ("right", ("to the right of", "right of"), [1.0, 0.0, 0.0]),
-        ("above", ("above",), [0.0, 0.0, 1.0]),
-        ("below", ("below",), [0.0, 0.0, -1.0]),
-    )
+    for name, sides, offset in _NEAR
 }
 CAREFUL = Grammar(
     descriptors=_more(
@@ -401,8 +402,6 @@ a described block), and offsets of one and two spaces on every side."""
 _SIDES = ("left", "right")
 _EDGES = ("left", "right", "top", "bottom")
 _RANKS = (("second", "2nd"), ("third", "3rd"), ("fourth", "4th"))
-_SIDE_WORDS = (("left", ("to the left of", "left of")), ("right", ("to the right of", "right of")))
-_NEAR = _SIDE_WORDS + (("above", ("above",)), ("below", ("below",)))
 _VARIED_DESCRIPTORS = {
     **{
         f"{side}most": (
@@ -484,16 +483,20 @@ _VARIED_RELATIONS = {
             for phrase in ("just {side}", "a block {side}", "one unit {side}", "one spot {side}")
             for side in sides
         )
-        for name, sides in _NEAR
+        for name, sides, _ in _NEAR
     },
     "on": ("stacked on top of", "onto the top of", "resting on", "directly on top of"),
     **{  # two blocks away
         f"{name}-2": tuple(
             phrase.format(side=sides[0])
-            for phrase in ("two units {side}", "two spots {side}", "2 blocks {side}")
-            + ("two block lengths {side}",)
+            for phrase in (
+                "two units {side}",
+                "two spots {side}",
+                "2 blocks {side}",
+                "two block lengths {side}",
+            )
         )
-        for name, sides in _NEAR
+        for name, sides, _ in _NEAR
     },
 }
 VARIED = Grammar(
