@@ -1,21 +1,26 @@
-"""Copy a trained run's weights into the package, with their dev metrics recorded.
+"""Copy trained runs' weights into the package, with their dev metrics recorded.
 
-    python scripts/ship_weights.py RUNS/best-0             # the `best` weights
-    python scripts/ship_weights.py RUNS/labeled-0 labeled  # the weights for labeled worlds
+    python scripts/ship_weights.py RUNS/best-0 RUNS/best-1 RUNS/best-2   # `best`: three seeds as one model
+    python scripts/ship_weights.py RUNS/labeled-0 --name labeled         # the weights for labeled worlds
 
-The run must hold the shipped config of that name (`best` by default; the names of
+Each run must hold the shipped config of that name (`best` by default; the names of
 `predict.SHIPPED_WEIGHTS`), its name aside: a run trained with the same settings through `--set`
 qualifies; its thread count may be any, though a run at another count rounds differently and is
-another run. The weights go to src/blockmover/weights/NAME/best.safetensors; their metadata
-carries the config, vocabulary, chosen epoch, the run's provenance and the dev metrics they score
-(on labeled dev for a run of `train.data: labeled`), which a test checks on every CI run. The file is written whole or not at all (`files.write_file`): a full
-or read-only disk is one `error:` line and leaves the shipped file as it was.
+another run. Several runs are one model, their ensemble (`predict.predict`); they must be of
+different seeds. Each run's weights go to src/blockmover/weights/NAME/seed-S/best.safetensors,
+and a member shipped before that is not among them is removed. Their metadata carries the config,
+vocabulary, chosen epoch, the run's provenance, the dev metrics the shipped model scores (the
+ensemble's; on labeled dev for a run of `train.data: labeled`), which a test checks on every CI
+run, and the member's own (`member_dev_metrics`). Each file is written whole or not at all
+(`files.write_file`): a full or read-only disk is one `error:` line and leaves that file as it
+was.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +28,8 @@ from blockmover.checkpoint import load_weights, save_weights
 from blockmover.config import TrainData, config_from_dict, config_to_dict, load_config
 from blockmover.data import TRAIN_DATASETS
 from blockmover.errors import BlockmoverError
-from blockmover.evaluate import evaluate_members
-from blockmover.predict import BEST, SHIPPED_WEIGHTS, load_run
+from blockmover.evaluate import evaluate_members, load_runs
+from blockmover.predict import BEST, SHIPPED_WEIGHTS
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "src" / "blockmover" / "weights"
 # Settings of the experiment tree that trained the shipped run, absent from the package because
@@ -44,11 +49,9 @@ class _Weights:
         return self.state
 
 
-def main(run_dir: str, name: str = "best") -> None:
-    if name not in SHIPPED_WEIGHTS.values():
-        raise SystemExit(f"ship as one of {', '.join(SHIPPED_WEIGHTS.values())}, not {name!r}")
-    dest = WEIGHTS / name / BEST
-    state, meta = load_weights(Path(run_dir) / BEST)
+def _member(run_dir: Path, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A run's tensors and the metadata it ships with (checked against the config `name`)."""
+    state, meta = load_weights(run_dir / BEST)
     config = meta["config"]
     for (section, key), off in RETIRED.items():
         if config[section].get(key, off) != off:
@@ -57,23 +60,62 @@ def main(run_dir: str, name: str = "best") -> None:
     config = {**config_to_dict(config_from_dict(config)), "name": name}
     if _comparable(config) != _comparable(config_to_dict(load_config(name))):
         raise SystemExit(f"{run_dir} was not trained with the `{name}` config")
-    provenance_path = Path(run_dir) / "provenance.json"
+    provenance_path = run_dir / "provenance.json"
     provenance = json.loads(provenance_path.read_text()) if provenance_path.exists() else {}
     shipped = {
         "config": config,
         "vocab": meta["vocab"],
         "epoch": meta.get("epoch", -1),
-        "provenance": {**provenance, "run": Path(run_dir).name},
+        "provenance": {**provenance, "run": run_dir.name},
     }
+    return state, shipped
+
+
+def main(run_dirs: list[str], name: str = "best") -> None:
+    if name not in SHIPPED_WEIGHTS.values():
+        raise SystemExit(f"ship as one of {', '.join(SHIPPED_WEIGHTS.values())}, not {name!r}")
+    members = {}
+    for run_dir in map(Path, run_dirs):
+        state, shipped = _member(run_dir, name)
+        seed = shipped["config"]["seed"]
+        if seed in members:
+            raise SystemExit(f"{run_dir} and {members[seed][2]} are both seed {seed}")
+        members[seed] = (state, shipped, run_dir)
+    weights = {seed: _Weights(m[0]) for seed, m in members.items()}
+    config = next(iter(members.values()))[1]["config"]
     dataset = TRAIN_DATASETS[TrainData(config["train"]["data"])][0]  # the one it selects on
-    save_weights(dest, _Weights(state), shipped)
-    dev = evaluate_members([load_run(dest.parent)], "dev", dataset=dataset).metrics
-    save_weights(dest, _Weights(state), {**shipped, "dev_metrics": dev})
-    print(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB); {dataset} dev {json.dumps(dev)}")
+    folder = WEIGHTS / name
+    dests = {seed: folder / f"seed-{seed}" / BEST for seed in sorted(members)}
+    folder_of = {seed: dest.parent for seed, dest in dests.items()}
+    for seed, dest in dests.items():
+        save_weights(dest, weights[seed], members[seed][1])
+    own = {
+        s: evaluate_members(load_runs([d.parent]), "dev", dataset=dataset).metrics
+        for s, d in dests.items()
+    }
+    # one vocabulary, or load_runs refuses them
+    dev = evaluate_members(load_runs(list(folder_of.values())), "dev", dataset=dataset).metrics
+    for seed, dest in dests.items():
+        save_weights(
+            dest,
+            weights[seed],
+            members[seed][1] | {"dev_metrics": dev, "member_dev_metrics": own[seed]},
+        )
+    for stale in folder.glob("seed-*"):
+        if stale not in folder_of.values():
+            shutil.rmtree(stale)
+    size = sum(d.stat().st_size for d in dests.values()) / 1e6
+    print(
+        f"wrote {len(dests)} member(s) under {folder} ({size:.1f} MB); {dataset} dev {json.dumps(dev)}"
+    )
 
 
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", help="run folders, one per member")
+    parser.add_argument("--name", default="best", choices=sorted(SHIPPED_WEIGHTS.values()))
+    args = parser.parse_args()
     try:  # a refused write or a bad run folder: one line, no traceback
-        main(*sys.argv[1:])
+        main(args.runs, args.name)
     except BlockmoverError as err:
         raise SystemExit(f"error: {err}") from None

@@ -410,36 +410,84 @@ def test_paraphrased_probes_ask_in_words_no_training_grammar_has(careful: bool) 
 
 @pytest.mark.parametrize("name", ["best", "labeled"])
 def test_shipped_weights_hold_the_config_of_their_name(name: str) -> None:
-    """Each shipped weights file was trained with the config it is named after, as
+    """Each shipped member was trained with the config it is named after, as
     scripts/ship_weights.py checks when it ships them (name, seed and thread count aside): a
-    config changed without shipping new weights fails here."""
+    config changed without shipping new weights fails here. The members of one model are of
+    different seeds, stored as `seed-S` in seed order, and share one vocabulary."""
     import runpy
 
     from blockmover.checkpoint import load_weights
     from blockmover.config import config_from_dict, config_to_dict, load_config
-    from blockmover.predict import BEST, shipped_run
+    from blockmover.predict import BEST, shipped_runs
 
-    shipped = load_weights(shipped_run("blank" if name == "best" else "labeled") / BEST)[1]
+    members = shipped_runs("blank" if name == "best" else "labeled")
     script = Path(__file__).resolve().parents[1] / "scripts" / "ship_weights.py"
     comparable = runpy.run_path(str(script))["_comparable"]  # the check it ships by
-    config = config_to_dict(config_from_dict(shipped["config"]))
-    assert comparable(config) == comparable(config_to_dict(load_config(name)))
+    metas = [load_weights(folder / BEST)[1] for folder in members]
+    for meta in metas:
+        config = config_to_dict(config_from_dict(meta["config"]))
+        assert comparable(config) == comparable(config_to_dict(load_config(name)))
+    seeds = [meta["config"]["seed"] for meta in metas]
+    assert (
+        [f.name for f in members]
+        == [f"seed-{s}" for s in seeds]
+        == sorted((f"seed-{s}" for s in seeds), key=lambda n: int(n[5:]))
+    )
+    assert len(set(seeds)) == len(seeds)
+    assert all(meta["vocab"] == metas[0]["vocab"] for meta in metas)
+
+
+def test_the_shipped_best_is_three_seeds_as_one_model() -> None:
+    """`best` v10 is v9's seeds 0, 1 and 2, their ensemble (docs/best.md); the labeled worlds'
+    weights stay one run."""
+    from blockmover.predict import shipped_runs
+
+    assert [f.name for f in shipped_runs()] == ["seed-0", "seed-1", "seed-2"]
+    assert [f.name for f in shipped_runs("labeled")] == ["seed-0"]
+    assert shipped_runs("labeled")[0].parent.name == "labeled"
+
+
+def test_an_install_without_shipped_weights_says_what_to_give(tmp_path, monkeypatch) -> None:
+    """No member under `weights/`: one RunError that names the missing file and what to do; an
+    install with `best` but no `labeled` reads labeled worlds with `best`."""
+    from importlib import resources
+
+    from blockmover import predict
+    from blockmover.errors import RunError
+
+    monkeypatch.setattr(resources, "files", lambda package: tmp_path)
+    with pytest.raises(RunError, match=r"no shipped weights .*seed-0.* give a run folder"):
+        predict.shipped_runs()
+    for seed in (2, 10):  # seed order, not name order
+        (tmp_path / "weights" / "best" / f"seed-{seed}").mkdir(parents=True)
+        (tmp_path / "weights" / "best" / f"seed-{seed}" / predict.BEST).write_bytes(b"")
+    (tmp_path / "weights" / "best" / "seed-3").mkdir()  # no weights in it: not a member
+    assert [f.name for f in predict.shipped_runs()] == ["seed-2", "seed-10"]
+    assert predict.shipped_runs("labeled") == predict.shipped_runs()
 
 
 @pytest.mark.slow
 def test_shipped_weights_reproduce_their_recorded_dev_metrics(data_dir) -> None:
+    """The shipped model (every member, as one) scores on blank dev what each member recorded
+    as `dev_metrics`; each member alone scores its `member_dev_metrics`."""
     from blockmover.checkpoint import load_weights
     from blockmover.evaluate import evaluate_members, load_runs
-    from blockmover.predict import BEST, shipped_run
+    from blockmover.predict import BEST, shipped_runs
 
-    folder = shipped_run()
-    _, meta = load_weights(folder / BEST)
-    recorded = meta["dev_metrics"]
-    metrics = evaluate_members(load_runs([]), "dev", data_dir).metrics
-    assert metrics["source_acc"] == recorded["source_acc"]
-    for key in ("source_mean", "source_median", "target_mean", "target_median"):
-        assert abs(metrics[key] - recorded[key]) < 1e-4, key
-    assert meta["config"]["name"] == "best"
+    members = shipped_runs()
+    metas = [load_weights(folder / BEST)[1] for folder in members]
+    together = evaluate_members(load_runs([]), "dev", data_dir).metrics
+    alone = [evaluate_members(load_runs([f]), "dev", data_dir).metrics for f in members]
+    for meta, own in zip(metas, alone, strict=True):
+        assert meta["config"]["name"] == "best"
+        for metrics, recorded in (
+            (together, meta["dev_metrics"]),
+            (own, meta["member_dev_metrics"]),
+        ):
+            assert metrics["source_acc"] == recorded["source_acc"]
+            for key in ("source_mean", "source_median", "target_mean", "target_median"):
+                assert abs(metrics[key] - recorded[key]) < 1e-4, key
+    assert together != alone[0]  # the ensemble is not its first member
 
 
 @pytest.mark.slow
@@ -454,10 +502,10 @@ def test_shipped_labeled_weights_answer_labeled_worlds_with_their_recorded_metri
 
     from blockmover.checkpoint import load_weights
     from blockmover.cli import app
-    from blockmover.predict import BEST, shipped_run
+    from blockmover.predict import BEST, shipped_runs
 
-    folder = shipped_run("labeled")
-    assert folder != shipped_run("blank") and folder.name == "labeled"
+    (folder,) = shipped_runs("labeled")
+    assert folder not in shipped_runs("blank") and folder.parent.name == "labeled"
     _, meta = load_weights(folder / BEST)
     assert meta["config"]["name"] == "labeled" and meta["config"]["train"]["data"] == "labeled"
     recorded = meta["dev_metrics"]
@@ -536,7 +584,7 @@ def test_predict_without_a_run_folder_scores_the_recorded_metrics_from_the_jsonl
 
     from blockmover.checkpoint import load_weights
     from blockmover.cli import app
-    from blockmover.predict import BEST, shipped_run
+    from blockmover.predict import BEST, shipped_runs
 
     out = tmp_path / "preds.jsonl"
     args = ["predict", "--split", "dev", "--output", str(out), "--data-dir", str(data_dir)]
@@ -544,7 +592,7 @@ def test_predict_without_a_run_folder_scores_the_recorded_metrics_from_the_jsonl
     assert result.exit_code == 0, result.output
     script = Path(__file__).resolve().parents[1] / "scripts" / "score_predictions.py"
     scored = runpy.run_path(str(script))["score"](str(out))
-    recorded = load_weights(shipped_run() / BEST)[1]["dev_metrics"]
+    recorded = load_weights(shipped_runs()[0] / BEST)[1]["dev_metrics"]
     assert scored["instructions"] == 360 and scored["source_acc"] == recorded["source_acc"]
     for key in ("target_mean", "target_median"):
         assert abs(scored[key] - recorded[key]) < 1e-4, key

@@ -158,12 +158,12 @@ def test_loading_a_run_draws_no_random_numbers_and_loads_every_tensor_exactly():
     from safetensors.torch import load_file
 
     from blockmover.checkpoint import BEST
-    from blockmover.predict import load_run, shipped_run
+    from blockmover.predict import load_run, shipped_runs
 
     before = torch.get_rng_state()
-    member = load_run(shipped_run())
+    member = load_run(shipped_runs()[0])
     assert torch.equal(torch.get_rng_state(), before)
-    stored = load_file(str(shipped_run() / BEST))
+    stored = load_file(str(shipped_runs()[0] / BEST))
     state = member.model.state_dict()
     assert set(state) == set(stored)
     assert all(torch.equal(state[k], stored[k]) for k in stored)
@@ -184,5 +184,5 @@ def test_a_tensor_the_weights_do_not_hold_gets_a_freshly_built_model(monkeypatch
         return model
 
     monkeypatch.setattr(blockmover.predict, "build_model", build_with_a_constant)
-    member = blockmover.predict.load_run(blockmover.predict.shipped_run())
+    member = blockmover.predict.load_run(blockmover.predict.shipped_runs()[0])
     assert torch.equal(member.model.constant, torch.arange(3.0))

@@ -32,7 +32,7 @@ from blockmover.data import collate
 from blockmover.errors import InputError
 from blockmover.evaluate import load_runs
 from blockmover.model.output import readout_of
-from blockmover.predict import TrainedModel, predict, readout_choice, shipped_run
+from blockmover.predict import TrainedModel, predict, readout_choice, shipped_runs
 from blockmover.worlds import check_labels
 
 __all__ = ["MAX_BLOCKS", "BlockMover", "DictPredictor", "Result", "check_world", "load"]
@@ -262,8 +262,9 @@ def load(
     mirror_average: str | None = None,
 ) -> BlockMover:
     """A trained run folder (or several, for their ensemble), ready to predict; with none, the
-    weights shipped inside the package: `best` for blank worlds and, for worlds whose blocks
-    carry labels, `labeled` (`predict.SHIPPED_WEIGHTS`; loaded on the first such world).
+    weights shipped inside the package: `best` for blank worlds (three seeds as one model) and,
+    for worlds whose blocks carry labels, `labeled` (`predict.SHIPPED_WEIGHTS`; loaded on the
+    first such world).
     `readout`: `expectation`, `most-probable` or `grid` to read the target that way, None for the run's
     own (`loss.readout`). `mirror_average`: `none` (one reading, the faster), `every` or `sides`
     to read each world that way (`model.mirror_average`), None for the run's own."""
@@ -281,6 +282,6 @@ def shipped(
     """A loader of the shipped weights for labeled worlds, for a BlockMover without run folders,
     reading worlds as `mirror_average` says (None: as they were trained to); None when they
     are the blank worlds' own (an install without `labeled` weights)."""
-    if shipped_run("labeled") == shipped_run("blank"):
+    if shipped_runs("labeled") == shipped_runs("blank"):
         return None
     return lambda: load_runs([], device, dataset="labeled", mirror_average=mirror_average)

@@ -34,7 +34,7 @@ from blockmover.predict import (
     mirror_average_choice,
     predict,
     read_both_ways,
-    shipped_run,
+    shipped_runs,
 )
 
 
@@ -45,12 +45,12 @@ def load_runs(
     mirror_average: str | None = None,
 ) -> list[TrainedModel]:
     """Several run folders as ensemble members; they must share one vocabulary. None given means
-    the weights shipped for `dataset`'s worlds (`predict.shipped_run`). `mirror_average`
-    (`none`, `every` or `sides`) reads every member's worlds that way (`model.mirror_average`;
-    None: each run's own)."""
+    the weights shipped for `dataset`'s worlds (`predict.shipped_runs`: one run, or several as an
+    ensemble). `mirror_average` (`none`, `every` or `sides`) reads every member's worlds that
+    way (`model.mirror_average`; None: each run's own)."""
     choice = mirror_average_choice(mirror_average)  # checked before any weights are read
     members = [
-        read_both_ways(load_run(d, device), choice) for d in (run_dirs or [shipped_run(dataset)])
+        read_both_ways(load_run(d, device), choice) for d in (run_dirs or shipped_runs(dataset))
     ]
     for m in members[1:]:
         if m.vocab.words != members[0].vocab.words:

@@ -77,25 +77,33 @@ class TrainedModel:
 
 SHIPPED_WEIGHTS = {"blank": "best", "labeled": "labeled"}
 """Dataset -> the folder under `weights/` of the weights that read its worlds when no run
-folder is given: `best` (seed 0; docs/best.md) and, for labeled worlds, `labeled` (seed 0 of the
-`labeled` config; docs/labeled.md). An install without `labeled` reads labeled worlds with
-`best`, which reads both kinds."""
+folder is given: `best` (v10: seeds 0, 1 and 2 of the `best` config as one model, an ensemble;
+docs/best.md) and, for labeled worlds, `labeled` (seed 0 of the `labeled` config;
+docs/labeled.md). An install without `labeled` reads labeled worlds with `best`, which reads
+both kinds."""
 
 
-def shipped_run(dataset: str = "blank") -> Path:
-    """The run folder of the weights that ship inside the package for `dataset`'s worlds
-    (`SHIPPED_WEIGHTS`): what `blockmover.load()`, `predict`, `evaluate` and `serve` use without
-    one."""
-    weights = resources.files("blockmover") / "weights"
-    folder = Path(str(weights / SHIPPED_WEIGHTS.get(dataset, "best")))
-    if dataset != "blank" and not (folder / BEST).is_file():
-        folder = Path(str(weights / SHIPPED_WEIGHTS["blank"]))
-    if not (folder / BEST).is_file():
+def shipped_runs(dataset: str = "blank") -> list[Path]:
+    """The run folders of the weights that ship inside the package for `dataset`'s worlds
+    (`SHIPPED_WEIGHTS`), one per member (`weights/NAME/seed-S/`, in seed order): what
+    `blockmover.load()`, `predict`, `evaluate` and `serve` use without a run folder. Several
+    members are an ensemble, read as every ensemble is (`predict`)."""
+    weights = Path(str(resources.files("blockmover") / "weights"))
+
+    def members(name: str) -> list[Path]:
+        found = [d for d in (weights / name).glob("seed-*") if (d / BEST).is_file()]
+        return sorted(found, key=lambda d: int(d.name.removeprefix("seed-")))
+
+    runs = members(SHIPPED_WEIGHTS.get(dataset, "best"))
+    if dataset != "blank" and not runs:
+        runs = members(SHIPPED_WEIGHTS["blank"])
+    if not runs:
+        folder = weights / SHIPPED_WEIGHTS["blank"] / "seed-0"
         raise RunError(
             f"this install has no shipped weights ({folder / BEST} is missing): give a run folder "
             "trained with `blockmover train --config best --out RUN`"
         )
-    return folder
+    return runs
 
 
 def load_run(
