@@ -45,7 +45,10 @@ def ensemble_heldout(runs: list[str], mirror_average: str | None) -> Scored:
 def crowd(prefix: str, folds: int, members: list[int], baseline: int, mirror: str) -> dict:
     names = {"a": f"{prefix} seed {baseline}", "b": f"{prefix} seeds {members} as one"}
     a = concatenated(
-        [run_errors(f"{prefix}-fold{f}-{baseline}", "heldout", mirror_average=mirror) for f in range(folds)]
+        [
+            run_errors(f"{prefix}-fold{f}-{baseline}", "heldout", mirror_average=mirror)
+            for f in range(folds)
+        ]
     )
     b = concatenated(
         [ensemble_heldout([f"{prefix}-fold{f}-{s}" for s in members], mirror) for f in range(folds)]
@@ -73,7 +76,9 @@ def probes(
         [p for p in everything if p.split == "train" and p.scene in h] for h in held
     ]
     ordered = [p for part in parts for p in part]
-    a_runs = [probe_errors_of(f"{prefix}-fold{f}-{baseline}", parts[f], mirror) for f in range(folds)]
+    a_runs = [
+        probe_errors_of(f"{prefix}-fold{f}-{baseline}", parts[f], mirror) for f in range(folds)
+    ]
     b_runs = []
     for f in range(folds):
         model = load([f"{prefix}-fold{f}-{s}" for s in members], mirror_average=mirror)
@@ -87,9 +92,7 @@ def probes(
     report: dict[str, Any] = {"file": str(file), "probes": len(ordered), "seeds": [baseline]}
     report[f"{prefix} seed {baseline}"] = {m: (float(a[k].mean()), None) for m, k in KEYS}
     report[f"{prefix} seeds {members} as one"] = {m: (float(b[k].mean()), None) for m, k in KEYS}
-    report["b_minus_a"] = {
-        m: [float(difference[k].mean()), worlds[m], scenes[m]] for m, k in KEYS
-    }
+    report["b_minus_a"] = {m: [float(difference[k].mean()), worlds[m], scenes[m]] for m, k in KEYS}
     return report
 
 
@@ -105,7 +108,9 @@ if __name__ == "__main__":
     args = parser.parse_args()
     seeds = [int(s) for s in args.members.split(",")]
     if args.probes:
-        report = probes(args.prefix, args.folds, seeds, args.baseline, args.mirror_average, args.file)
+        report = probes(
+            args.prefix, args.folds, seeds, args.baseline, args.mirror_average, args.file
+        )
     else:
         report = crowd(args.prefix, args.folds, seeds, args.baseline, args.mirror_average)
     print("\n".join(summary(report)))

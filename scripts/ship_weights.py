@@ -74,7 +74,7 @@ def _member(run_dir: Path, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
 def main(run_dirs: list[str], name: str = "best") -> None:
     if name not in SHIPPED_WEIGHTS.values():
         raise SystemExit(f"ship as one of {', '.join(SHIPPED_WEIGHTS.values())}, not {name!r}")
-    members = {}
+    members: dict[int, tuple[dict[str, Any], dict[str, Any], Path]] = {}
     for run_dir in map(Path, run_dirs):
         state, shipped = _member(run_dir, name)
         seed = shipped["config"]["seed"]
@@ -103,7 +103,12 @@ def main(run_dirs: list[str], name: str = "best") -> None:
         )
     for stale in folder.glob("seed-*"):
         if stale not in folder_of.values():
-            shutil.rmtree(stale)
+            try:
+                shutil.rmtree(stale)
+            except OSError as err:
+                raise SystemExit(
+                    f"error: cannot remove the old member {stale}: {err.strerror}"
+                ) from None
     size = sum(d.stat().st_size for d in dests.values()) / 1e6
     print(
         f"wrote {len(dests)} member(s) under {folder} ({size:.1f} MB); {dataset} dev {json.dumps(dev)}"
