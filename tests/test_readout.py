@@ -20,6 +20,7 @@ from blockmover.constants import LABELED_GRID, TABLE_Y
 from blockmover.data import Vocab
 from blockmover.errors import InputError
 from blockmover.model import build_model
+from blockmover.model.output import on_grid
 from blockmover.predict import TrainedModel
 from blockmover.serve import create_app
 
@@ -168,3 +169,38 @@ def test_grid_readout_is_the_expectation_on_the_labeled_lattice() -> None:
         assert abs(grid["target"][axis] - mean["target"][axis]) <= LABELED_GRID / 2 + 1e-6
         assert steps == pytest.approx(round(mean["target"][axis] / LABELED_GRID), abs=1e-4)
     assert grid["target"][1] == pytest.approx(mean["target"][1], abs=1e-6)  # y stays t_E's
+
+
+def test_an_ensemble_read_by_grid_snaps_its_members_combined_expectation(monkeypatch) -> None:
+    """Two members that read `grid`, whose t_E lie 0.3 and 0.9 lattice steps along x: the
+    ensemble's target is the lattice point nearest the mean of their t_E (1 step), on the
+    lattice as each member's is, not the mean of their snapped targets (0.5 steps)."""
+    import torch
+
+    from blockmover import predict as P
+    from blockmover.config import TargetReadout
+
+    step = LABELED_GRID / S  # block lengths
+    real = P.run_model
+
+    def placed_at(member, batch, readout=None):  # noqa: ANN001, ANN202
+        out = real(member, batch, readout)
+        t_e = torch.zeros_like(out["target"])  # (B, 3)
+        t_e[:, 0], t_e[:, 1] = member.epoch * step, 0.25  # epoch holds where this member's t_E is
+        asked = P.member_readout(member, readout)
+        out["target"] = on_grid(t_e) if asked == TargetReadout.GRID else t_e
+        return out
+
+    monkeypatch.setattr(P, "run_model", placed_at)
+    cfg = tiny_config("full", ["loss.readout=grid"])
+    members = [TrainedModel(None, cfg, VOCAB, MODEL, e) for e in (0.3, 0.9)]  # type: ignore[arg-type]
+    one = BlockMover(members).predict(WORLD, ONTO)
+    assert one.readout == "grid"
+    assert one.target[0] == pytest.approx(LABELED_GRID, abs=1e-6)  # round(0.6) steps, not 0.5
+    assert one.target[1] == pytest.approx(0.25 * S, abs=1e-6)  # y stays the mean t_E's
+    read_by_mean = BlockMover(members, readout="expectation").predict(WORLD, ONTO)
+    assert read_by_mean.target[0] == pytest.approx(0.6 * LABELED_GRID, abs=1e-6)
+    for member, snapped in zip(members, (0.0, LABELED_GRID), strict=True):
+        assert BlockMover([member]).predict(WORLD, ONTO).target[0] == pytest.approx(
+            snapped, abs=1e-6
+        )

@@ -35,7 +35,7 @@ from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks, mirror_ta
 from blockmover.errors import InputError, RunError
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.attention import fuse_for_prediction
-from blockmover.model.output import forward, outputs_of, predicted_target, readout_of
+from blockmover.model.output import forward, on_grid, outputs_of, predicted_target, readout_of
 from blockmover.placement import place, without_source
 
 __all__ = [
@@ -308,8 +308,10 @@ def predict(
     Probabilities and offsets are averaged over members; the target is the members' mean, or with
     `combine="median"` their elementwise median (the mean of the two middle values for an even
     number of members). Each member's target is read by `readout` (`expectation`,
-    `most-probable` or `grid`; None: its run's own). The placed target stands in the batch's world without
-    the predicted source, on a table at height `table_y` (metres).
+    `most-probable` or `grid`; None: its run's own). An ensemble whose members all read `grid`
+    combines their t_E and moves that to the lattice (`model.output.on_grid`), so that its
+    target lies on the lattice as each member's does. The placed target stands in the batch's
+    world without the predicted source, on a table at height `table_y` (metres).
     """
     if not members:
         raise RunError("no run folder given")
@@ -332,6 +334,11 @@ def _predict(
 ) -> dict[str, Any]:
     """The model's fields of a Prediction (all but the placed target), in the batch's order."""
     device = next(members[0].model.parameters()).device
+    # Every member on the lattice: their t_E combined, then snapped (not the mean of snaps).
+    snap = len(members) > 1 and all(
+        member_readout(m, readout) == TargetReadout.GRID for m in members
+    )
+    asked = TargetReadout.EXPECTATION if snap else readout
     # A batch of at most one chunk runs in its own order: nothing to sort, nothing to unsort.
     whole = len(batch.lengths) <= chunk
     everything = [torch.arange(len(batch.lengths))]
@@ -339,7 +346,7 @@ def _predict(
     parts = []
     for rows in chunks:
         sub = batch.index(rows).to(device)
-        outs = [run_model(m, sub, readout) for m in members]
+        outs = [run_model(m, sub, asked) for m in members]
         if len(outs) == 1:  # the mean of one is itself (and costs a copy per output)
             mean = {k: v for k, v in outs[0].items() if "word" not in k}
         else:
@@ -348,6 +355,8 @@ def _predict(
             }
         if combine == "median":
             mean["target"] = torch.stack([o["target"] for o in outs]).quantile(0.5, dim=0)
+        if snap:
+            mean["target"] = on_grid(mean["target"])  # (B, 3)
         source, reference = mean["source_probs"].argmax(-1), mean["reference_probs"].argmax(-1)
         words = {}
         if "source_word_weights" in outs[0]:

@@ -269,9 +269,13 @@ def grid_target(output: ModelOutput) -> torch.Tensor:
     moves lies on the lattice of `constants.LABELED_GRID` (1/6 m, 1.09 block lengths), so where
     t_E is within half a step of the gold target on both axes the snapped target is exact, and
     where it is not, the snap moves it by at most 0.77 block lengths. y stays t_E's. Blank worlds
-    have no lattice: there it only rounds. An ensemble combines its members' snapped targets, so
-    their mean need not lie on the lattice."""
-    target = output.expected_target  # (B, 3)
+    have no lattice: there it only rounds. An ensemble read so snaps its members' combined t_E
+    (`on_grid`, `predict.predict`), so its target lies on the lattice too."""
+    return on_grid(output.expected_target)
+
+
+def on_grid(target: torch.Tensor) -> torch.Tensor:
+    """(B, 3) targets in block lengths with x and z moved to the nearest lattice point."""
     step = LABELED_GRID / BLOCK_LENGTH  # block lengths
     snapped = torch.round(target / step) * step  # (B, 3)
     return torch.stack([snapped[:, 0], target[:, 1], snapped[:, 2]], dim=1)  # (B, 3)
