@@ -61,12 +61,17 @@ def _member(run_dir: Path, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
     if _comparable(config) != _comparable(config_to_dict(load_config(name))):
         raise SystemExit(f"{run_dir} was not trained with the `{name}` config")
     provenance_path = run_dir / "provenance.json"
-    provenance = json.loads(provenance_path.read_text()) if provenance_path.exists() else {}
+    # A run folder's own; else the weights' (a member shipped before keeps its run's)
+    provenance = (
+        {**json.loads(provenance_path.read_text()), "run": run_dir.name}
+        if provenance_path.exists()
+        else {"run": run_dir.name, **meta.get("provenance", {})}
+    )
     shipped = {
         "config": config,
         "vocab": meta["vocab"],
         "epoch": meta.get("epoch", -1),
-        "provenance": {**provenance, "run": run_dir.name},
+        "provenance": provenance,
     }
     return state, shipped
 
