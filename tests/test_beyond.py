@@ -437,14 +437,15 @@ def test_shipped_weights_hold_the_config_of_their_name(name: str) -> None:
     assert all(meta["vocab"] == metas[0]["vocab"] for meta in metas)
 
 
-def test_the_shipped_best_is_three_seeds_as_one_model() -> None:
-    """`best` v10 is v9's seeds 0, 1 and 2, their ensemble (docs/best.md); the labeled worlds'
-    weights stay one run."""
+def test_the_shipped_models_are_three_seeds_as_one() -> None:
+    """`best` v10 is v9's seeds 0, 1 and 2, their ensemble (docs/best.md), and `labeled` three
+    seeds of its config (docs/labeled.md)."""
     from blockmover.predict import shipped_runs
 
-    assert [f.name for f in shipped_runs()] == ["seed-0", "seed-1", "seed-2"]
-    assert [f.name for f in shipped_runs("labeled")] == ["seed-0"]
-    assert shipped_runs("labeled")[0].parent.name == "labeled"
+    for dataset, name in (("blank", "best"), ("labeled", "labeled")):
+        members = shipped_runs(dataset)
+        assert [f.name for f in members] == ["seed-0", "seed-1", "seed-2"]
+        assert {f.parent.name for f in members} == {name}
 
 
 def test_an_install_without_shipped_weights_says_what_to_give(tmp_path, monkeypatch) -> None:
@@ -504,11 +505,14 @@ def test_shipped_labeled_weights_answer_labeled_worlds_with_their_recorded_metri
     from blockmover.cli import app
     from blockmover.predict import BEST, shipped_runs
 
-    (folder,) = shipped_runs("labeled")
-    assert folder not in shipped_runs("blank") and folder.parent.name == "labeled"
-    _, meta = load_weights(folder / BEST)
-    assert meta["config"]["name"] == "labeled" and meta["config"]["train"]["data"] == "labeled"
-    recorded = meta["dev_metrics"]
+    folders = shipped_runs("labeled")
+    assert not set(folders) & set(shipped_runs("blank"))
+    assert all(folder.parent.name == "labeled" for folder in folders)
+    metas = [load_weights(folder / BEST)[1] for folder in folders]
+    for meta in metas:
+        assert meta["config"]["name"] == "labeled" and meta["config"]["train"]["data"] == "labeled"
+        assert meta["dev_metrics"] == metas[0]["dev_metrics"]  # the members' one model's
+    recorded = metas[0]["dev_metrics"]
     out = tmp_path / "preds.jsonl"
     args = ["predict", "--dataset", "labeled", "--split", "dev", "--output", str(out)]
     result = CliRunner().invoke(app, [*args, "--data-dir", str(data_dir)])
