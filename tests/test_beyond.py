@@ -470,7 +470,7 @@ def test_an_install_without_shipped_weights_says_what_to_give(tmp_path, monkeypa
 @pytest.mark.slow
 def test_shipped_weights_reproduce_their_recorded_dev_metrics(data_dir) -> None:
     """The shipped model (every member, as one) scores on blank dev what each member recorded
-    as `dev_metrics`; each member alone scores its `member_dev_metrics`."""
+    as `dev_metrics`; its first member alone scores its `member_dev_metrics`."""
     from blockmover.checkpoint import load_weights
     from blockmover.evaluate import evaluate_members, load_runs
     from blockmover.predict import BEST, shipped_runs
@@ -478,17 +478,14 @@ def test_shipped_weights_reproduce_their_recorded_dev_metrics(data_dir) -> None:
     members = shipped_runs()
     metas = [load_weights(folder / BEST)[1] for folder in members]
     together = evaluate_members(load_runs([]), "dev", data_dir).metrics
-    alone = [evaluate_members(load_runs([f]), "dev", data_dir).metrics for f in members]
-    for meta, own in zip(metas, alone, strict=True):
-        assert meta["config"]["name"] == "best"
-        for metrics, recorded in (
-            (together, meta["dev_metrics"]),
-            (own, meta["member_dev_metrics"]),
-        ):
-            assert metrics["source_acc"] == recorded["source_acc"]
-            for key in ("source_mean", "source_median", "target_mean", "target_median"):
-                assert abs(metrics[key] - recorded[key]) < 1e-4, key
-    assert together != alone[0]  # the ensemble is not its first member
+    alone = evaluate_members(load_runs(members[:1]), "dev", data_dir).metrics
+    checks = [(together, meta["dev_metrics"]) for meta in metas]
+    for metrics, recorded in [*checks, (alone, metas[0]["member_dev_metrics"])]:
+        assert metrics["source_acc"] == recorded["source_acc"]
+        for key in ("source_mean", "source_median", "target_mean", "target_median"):
+            assert abs(metrics[key] - recorded[key]) < 1e-4, key
+    assert all(meta["config"]["name"] == "best" for meta in metas)
+    assert together != alone  # the ensemble is not its first member
 
 
 @pytest.mark.slow

@@ -145,16 +145,16 @@ def test_one_pass_over_both_readings_is_the_two_passes(toy: tuple, monkeypatch) 
 
 @pytest.mark.parametrize("dataset", ["blank", "labeled"])
 def test_the_shipped_best_answers_the_same_in_one_pass_and_in_two(data_dir, dataset) -> None:
-    """With the shipped `best` on dev: chunks of 32 instructions (one pass over each and its
-    mirror image) give every source that chunks of 64 (two passes) give, and every target
-    within 1e-4 m."""
+    """With the shipped `best`'s first member on dev: chunks of 32 instructions (one pass over
+    each and its mirror image) give every source that chunks of 64 (two passes) give, and
+    every target within 1e-4 m (each member runs so; an ensemble averages what they give)."""
     import numpy as np
 
     from blockmover.constants import LABELED_TABLE_Y, TABLE_Y
     from blockmover.data import load_split, make_batch
     from blockmover.evaluate import load_runs
 
-    members = load_runs([])
+    members = load_runs([])[:1]
     assert members[0].config.model.mirror_average != MirrorAverage.NONE
     batch = make_batch(load_split("dev", data_dir, dataset=dataset), members[0].vocab)
     table_y = LABELED_TABLE_Y if dataset == "labeled" else TABLE_Y

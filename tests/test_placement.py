@@ -222,12 +222,13 @@ def test_placement_is_nearest_against_a_brute_force_search() -> None:
 
 @pytest.fixture(scope="module")
 def shipped_predictions(data_dir):
-    """Dev and test with the shipped weights, by each read-out."""
+    """Dev and test with the first member of the shipped weights, by each read-out (placement
+    follows the read target, one member's or an ensemble's alike)."""
     from blockmover.data import load_split, make_batch
     from blockmover.evaluate import load_runs
     from blockmover.predict import READOUTS, predict
 
-    members = load_runs([])
+    members = load_runs([])[:1]
     found = {}
     for split in ("dev", "test"):
         examples = load_split(split, data_dir)

@@ -74,13 +74,13 @@ def alive(pid: int) -> bool:
     are still exiting, and its files, the run folder's lock among them, close only after them."""
     try:
         tasks = list(Path(f"/proc/{pid}/task").iterdir())
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):
         return False
     for task in tasks:
         try:
             if "\nState:\tZ" not in (task / "status").read_text():
                 return True
-        except FileNotFoundError:
+        except (FileNotFoundError, ProcessLookupError):  # the thread ended as it was read
             continue
     return False
 
