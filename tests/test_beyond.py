@@ -463,6 +463,8 @@ def test_an_install_without_shipped_weights_says_what_to_give(tmp_path, monkeypa
         (tmp_path / "weights" / "best" / f"seed-{seed}").mkdir(parents=True)
         (tmp_path / "weights" / "best" / f"seed-{seed}" / predict.BEST).write_bytes(b"")
     (tmp_path / "weights" / "best" / "seed-3").mkdir()  # no weights in it: not a member
+    (tmp_path / "weights" / "best" / "seed-x").mkdir()  # not a seed: not a member
+    (tmp_path / "weights" / "best" / "seed-x" / predict.BEST).write_bytes(b"")
     assert [f.name for f in predict.shipped_runs()] == ["seed-2", "seed-10"]
     assert predict.shipped_runs("labeled") == predict.shipped_runs()
 

@@ -78,8 +78,8 @@ class TrainedModel:
 SHIPPED_WEIGHTS = {"blank": "best", "labeled": "labeled"}
 """Dataset -> the folder under `weights/` of the weights that read its worlds when no run
 folder is given: `best` (v10: seeds 0, 1 and 2 of the `best` config as one model, an ensemble;
-docs/best.md) and, for labeled worlds, `labeled` (seed 0 of the `labeled` config;
-docs/labeled.md). An install without `labeled` reads labeled worlds with `best`, which reads
+docs/best.md) and, for labeled worlds, `labeled` (seeds 0, 1 and 2 of the `labeled` config, as
+one model; docs/labeled.md). An install without `labeled` reads labeled worlds with `best`, which reads
 both kinds."""
 
 
@@ -92,7 +92,8 @@ def shipped_runs(dataset: str = "blank") -> list[Path]:
 
     def members(name: str) -> list[Path]:
         found = [d for d in (weights / name).glob("seed-*") if (d / BEST).is_file()]
-        return sorted(found, key=lambda d: int(d.name.removeprefix("seed-")))
+        seeded = [d for d in found if d.name.removeprefix("seed-").isdigit()]  # not seed-x
+        return sorted(seeded, key=lambda d: int(d.name.removeprefix("seed-")))
 
     runs = members(SHIPPED_WEIGHTS.get(dataset, "best"))
     if dataset != "blank" and not runs:
