@@ -79,33 +79,27 @@ def _member(run_dir: Path, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
 def main(run_dirs: list[str], name: str = "best") -> None:
     if name not in SHIPPED_WEIGHTS.values():
         raise SystemExit(f"ship as one of {', '.join(SHIPPED_WEIGHTS.values())}, not {name!r}")
-    members: dict[int, tuple[dict[str, Any], dict[str, Any], Path]] = {}
+    members: dict[int, tuple[_Weights, dict[str, Any], Path]] = {}
     for run_dir in map(Path, run_dirs):
         state, shipped = _member(run_dir, name)
         seed = shipped["config"]["seed"]
         if seed in members:
             raise SystemExit(f"{run_dir} and {members[seed][2]} are both seed {seed}")
-        members[seed] = (state, shipped, run_dir)
-    weights = {seed: _Weights(m[0]) for seed, m in members.items()}
+        members[seed] = (_Weights(state), shipped, run_dir)
     config = next(iter(members.values()))[1]["config"]
     dataset = TRAIN_DATASETS[TrainData(config["train"]["data"])][0]  # the one it selects on
     folder = WEIGHTS / name
-    dests = {seed: folder / f"seed-{seed}" / BEST for seed in sorted(members)}
-    folder_of = {seed: dest.parent for seed, dest in dests.items()}
-    for seed, dest in dests.items():
-        save_weights(dest, weights[seed], members[seed][1])
-    own = {
-        s: evaluate_members(load_runs([d.parent]), "dev", dataset=dataset).metrics
-        for s, d in dests.items()
-    }
-    # one vocabulary, or load_runs refuses them
-    dev = evaluate_members(load_runs(list(folder_of.values())), "dev", dataset=dataset).metrics
-    for seed, dest in dests.items():
-        save_weights(
-            dest,
-            weights[seed],
-            members[seed][1] | {"dev_metrics": dev, "member_dev_metrics": own[seed]},
-        )
+    folder_of = {seed: folder / f"seed-{seed}" for seed in sorted(members)}
+    for seed, member in folder_of.items():
+        save_weights(member / BEST, members[seed][0], members[seed][1])
+    loaded = load_runs(list(folder_of.values()))  # each once; one vocabulary, or refused
+    alone = [evaluate_members([m], "dev", dataset=dataset).metrics for m in loaded]
+    own = dict(zip(folder_of, alone, strict=True))
+    dev = evaluate_members(loaded, "dev", dataset=dataset).metrics
+    for seed, member in folder_of.items():
+        weights, shipped, _ = members[seed]
+        extra = {"dev_metrics": dev, "member_dev_metrics": own[seed]}
+        save_weights(member / BEST, weights, shipped | extra)
     for stale in folder.glob("seed-*"):
         if stale not in folder_of.values():
             try:
@@ -114,9 +108,9 @@ def main(run_dirs: list[str], name: str = "best") -> None:
                 raise SystemExit(
                     f"error: cannot remove the old member {stale}: {err.strerror}"
                 ) from None
-    size = sum(d.stat().st_size for d in dests.values()) / 1e6
+    size = sum((d / BEST).stat().st_size for d in folder_of.values()) / 1e6
     print(
-        f"wrote {len(dests)} member(s) under {folder} ({size:.1f} MB); {dataset} dev {json.dumps(dev)}"
+        f"wrote {len(folder_of)} member(s) under {folder} ({size:.1f} MB); {dataset} dev {json.dumps(dev)}"
     )
 
 
