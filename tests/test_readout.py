@@ -186,14 +186,15 @@ def test_an_ensemble_read_by_grid_snaps_its_members_combined_expectation(monkeyp
     def placed_at(member, batch, readout=None):  # noqa: ANN001, ANN202
         out = real(member, batch, readout)
         t_e = torch.zeros_like(out["target"])  # (B, 3)
-        t_e[:, 0], t_e[:, 1] = member.epoch * step, 0.25  # epoch holds where this member's t_E is
+        t_e[:, 0], t_e[:, 1] = steps_of[id(member)] * step, 0.25  # this member's t_E
         asked = P.member_readout(member, readout)
         out["target"] = on_grid(t_e) if asked == TargetReadout.GRID else t_e
         return out
 
     monkeypatch.setattr(P, "run_model", placed_at)
     cfg = tiny_config("full", ["loss.readout=grid"])
-    members = [TrainedModel(None, cfg, VOCAB, MODEL, e) for e in (0.3, 0.9)]  # type: ignore[arg-type]
+    members = [TrainedModel(None, cfg, VOCAB, MODEL, 0) for _ in range(2)]  # type: ignore[arg-type]
+    steps_of = {id(members[0]): 0.3, id(members[1]): 0.9}  # lattice steps along x
     one = BlockMover(members).predict(WORLD, ONTO)
     assert one.readout == "grid"
     assert one.target[0] == pytest.approx(LABELED_GRID, abs=1e-6)  # round(0.6) steps, not 0.5
