@@ -38,6 +38,7 @@ def test_arms_and_seeds_parse_and_bad_ones_name_the_option() -> None:
 
 def _scored(correct: list[int], error: list[float], moves: list[tuple[str, int]]) -> Scored:
     errors = {"source_correct": np.array(correct, bool), "target_error": np.array(error)}
+    errors["source_error"] = np.zeros(len(correct))  # what a k-fold's folds are summed with
     return Scored(
         {"source_acc": float(np.mean(correct)), "target_mean": float(np.mean(error))}, errors, moves
     )
@@ -128,6 +129,75 @@ def test_compare_reads_one_run_both_ways_on_a_split_and_on_probes(monkeypatch) -
     assert loaded == [("F-0", None), ("F-0", "every")]
     assert {"F", "F (mirror every)"} <= set(report)
     assert compare.side_name("F", "grid", "none") == "F (grid, mirror none)"
+
+
+def test_an_ensemble_side_is_one_model_paired_with_every_seed_of_the_other(monkeypatch) -> None:
+    moves = [("s1", 0), ("s1", 1), ("s2", 0)]
+    runs = {
+        "A-0": _scored([0, 0, 1], [3, 3, 3], moves),
+        "A-1": _scored([0, 1, 1], [1, 1, 1], moves),
+    }
+    asked = []
+
+    def run_errors(run, split, data_dir=None, dataset="blank", readout=None, mirror_average=None):
+        asked.append(run)
+        return runs.get(run, runs["A-0"])
+
+    def ensemble_errors(names, split, *rest):
+        asked.append(tuple(names))
+        return _scored([1, 1, 1], [2, 2, 2], moves)
+
+    monkeypatch.setattr(compare, "run_errors", run_errors)
+    monkeypatch.setattr(compare, "ensemble_errors", ensemble_errors)
+    monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1], bool))
+    report = compare.compare_runs("A", "B", "dev", [0, 1], members=(None, [0, 1, 2]))
+    assert asked == ["A-0", "A-1", ("B-0", "B-1", "B-2")]  # the ensemble is scored once
+    ensemble = "B (seeds 0,1,2 as one)"
+    assert (
+        report[ensemble]["per_seed"] == [[1.0, 2.0]] and report[ensemble]["source_acc"][1] is None
+    )
+    # B - A, averaged over A's seeds: source (1 + 1)/2, (1 + 0)/2, 0; target (-1 + 1)/2 each
+    assert report["b_minus_a"]["source_acc"][0] == pytest.approx(0.5)
+    assert report["b_minus_a"]["target_mean"][0] == pytest.approx(0.0)
+    assert report["members"] == [None, [0, 1, 2]]
+    assert compare.summary(report)[2].startswith(f"  {ensemble}: source acc 100.0%, target")
+
+    asked.clear()
+    monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.ones(6, bool))  # two folds
+    report = compare.compare_runs("A", "B", "dev", [0], folds=2, members=([0], [0, 1]))
+    # on the k-fold one ensemble a fold; a one-seed ensemble is that seed's run
+    assert asked == [
+        "A-fold0-0",
+        "A-fold1-0",
+        ("B-fold0-0", "B-fold0-1"),
+        ("B-fold1-0", "B-fold1-1"),
+    ]
+
+
+def test_an_ensemble_side_answers_the_probes_of_each_fold_once(monkeypatch) -> None:
+    loaded = []
+
+    def probe_errors_of(run, probes, mirror_average=None):
+        loaded.append(run)
+        right = float(isinstance(run, list))  # the ensemble gets every source right, A none
+        return {
+            "source_correct": np.full(len(probes), right),
+            "target_error": np.zeros(len(probes)),
+        }
+
+    monkeypatch.setattr(compare, "probe_errors_of", probe_errors_of)
+    report = compare.compare_probes("A", "B", [0, 1], members=(None, [3, 4]))
+    assert loaded == ["A-0", "A-1", ["B-3", "B-4"]]
+    assert report["b_minus_a"]["source_acc"][0] == pytest.approx(1.0)
+    assert {"A", "B (seeds 3,4 as one)"} <= set(report)
+
+
+def test_compare_checks_the_members_it_is_given() -> None:
+    for option in ("--members", "--baseline-members"):
+        result = CliRunner().invoke(app, ["compare", "A", "B", option, "0,1"])
+        assert result.exit_code == 2 and f"{option} takes a seed or a range" in result.output
+    result = CliRunner().invoke(app, ["compare", "A", "--curves", "--members", "0-2"])
+    assert result.exit_code == 2 and "drop --members" in result.output
 
 
 def test_compare_checks_the_mirror_averages_it_is_given() -> None:

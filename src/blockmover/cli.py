@@ -897,6 +897,20 @@ def compare_command(
             "--baseline-mirror-average", help="Read A's worlds this way (as --mirror-average)."
         ),
     ] = None,
+    members: Annotated[
+        str | None,
+        typer.Option(
+            "--members",
+            help="B is one model: its runs of these seeds as an ensemble (e.g. 0-2; on the "
+            "k-fold one a fold), paired with each of A's --seeds.",
+        ),
+    ] = None,
+    baseline_members: Annotated[
+        str | None,
+        typer.Option(
+            "--baseline-members", help="A is one model, its runs of these seeds (as --members)."
+        ),
+    ] = None,
 ) -> None:
     """Seed-paired comparison of runs B against runs A, with bootstrap intervals.
 
@@ -905,7 +919,9 @@ def compare_command(
 
     On --split, on the k-fold's held-out folds (--folds K: each train
     instruction scored by the fold run that never saw its scene), or on a
-    probe file (--probes; intervals over start states and scenes).
+    probe file (--probes; intervals over start states and scenes). With
+    --members (or --baseline-members) a side is its seeds' runs read as one
+    model, an ensemble, paired with every seed of the other side.
     """
     with heavy_imports():
         from blockmover.experiments import compare
@@ -913,6 +929,13 @@ def compare_command(
         from blockmover.predict import mirror_average_choice, readout_choice
 
     chosen = seeds_of(seeds)
+
+    def ensemble(given: str | None, option: str) -> list[int] | None:
+        return seeds_of(given, option) if given is not None else None
+
+    ensembles = (ensemble(baseline_members, "--baseline-members"), ensemble(members, "--members"))
+    if curves and any(ensembles):
+        raise InputError("--curves reads each run's own log: drop --members and --baseline-members")
     if curves:
         report = compare.fold_curves(prefixes, folds or 4, chosen[0], data_dir)
         typer.echo(json.dumps(report, indent=1))
@@ -933,10 +956,12 @@ def compare_command(
         from blockmover.probes import SHIPPED
 
         file = probe_file or SHIPPED
-        report = compare.compare_probes(a, b, chosen, folds, file, data_dir, mirrors)
+        report = compare.compare_probes(a, b, chosen, folds, file, data_dir, mirrors, ensembles)
     else:
         asked = (baseline_readout, readout)  # checked above
-        report = compare.compare_runs(a, b, split, chosen, folds, data_dir, dataset, asked, mirrors)
+        report = compare.compare_runs(
+            a, b, split, chosen, folds, data_dir, dataset, asked, mirrors, ensembles
+        )
     if as_json:
         typer.echo(json.dumps(report, indent=1))
     else:

@@ -12,6 +12,10 @@ With `folds=K` the runs are the scene-grouped k-fold inside train (`train.folds=
 `PREFIX-foldF-S`; each is scored on its held-out fold (`--split heldout`) and the folds are put
 together, so every train instruction is scored once per seed by a model that never saw its scene.
 Scores are cached in each run folder (`tables.run_errors`). The protocol is docs/protocol.md.
+
+A side may be an ensemble (`members`): the runs of those seeds read as one model
+(`evaluate.load_runs`: probabilities averaged, the targets' mean), on the k-fold one ensemble a
+fold. It is one model, not one a seed, so every seed of the other side is paired with it.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import numpy as np
 
 from blockmover.checkpoint import read_metrics
 from blockmover.data import Vocab, load_split, make_batch, split_folds
-from blockmover.experiments.tables import Scored, mean_std, run_errors
+from blockmover.experiments.tables import Scored, mean_std, run_errors, scored_result
 from blockmover.features import gold_references
 from blockmover.metrics import bootstrap_moves, summarize
 from blockmover.probes import SHIPPED, Probe, probe_errors, read_probes
@@ -33,7 +37,7 @@ KEYS = (("source_acc", "source_correct"), ("target_mean", "target_error"))
 """Each reported metric and the per-example error it averages."""
 RESAMPLES = 2000
 REPORT_KEYS = {"split", "seeds", "folds", "file", "probes", "b_minus_a", "b_minus_a_scene_interval"}
-REPORT_KEYS |= {"target_mean_by_reference", "dataset"}
+REPORT_KEYS |= {"target_mean_by_reference", "dataset", "members"}
 """A report's keys other than the two sides' (which are named by their prefixes)."""
 
 
@@ -64,7 +68,10 @@ def paired_difference(
     a: Sequence[dict[str, np.ndarray]], b: Sequence[dict[str, np.ndarray]]
 ) -> dict[str, np.ndarray]:
     """(E,) per example, the seed-averaged difference B - A of each error in `KEYS`; seed i of
-    `a` is paired with seed i of `b`."""
+    `a` is paired with seed i of `b`, and a side of one model (an ensemble) with every seed of
+    the other."""
+    a = list(a) * len(b) if len(a) == 1 else a
+    b = list(b) * len(a) if len(b) == 1 else b
     return {
         key: np.mean(
             [y[key].astype(float) - x[key].astype(float) for x, y in zip(a, b, strict=True)],
@@ -72,6 +79,50 @@ def paired_difference(
         )
         for _, key in KEYS
     }
+
+
+Members = tuple[Sequence[int] | None, Sequence[int] | None]
+"""A's and B's ensemble seeds; None: the side is one model a seed."""
+
+
+def models_of(seeds: Sequence[int], members: Sequence[int] | None) -> list[list[int]]:
+    """The models a side scores, each as the seeds of its runs: one run a seed, or the one
+    ensemble of the `members`' runs."""
+    return [list(members)] if members else [[s] for s in seeds]
+
+
+def ensemble_errors(
+    runs: list[str],
+    split: str,
+    data_dir: str | Path | None = None,
+    dataset: str = "blank",
+    readout: str | None = None,
+    mirror_average: str | None = None,
+) -> Scored:
+    """Several runs as one model (their ensemble) on a split, as `tables.run_errors` scores
+    one run (not cached: the ensemble has no folder of its own)."""
+    from blockmover.evaluate import evaluate_members, load_runs
+
+    members = load_runs(runs, mirror_average=mirror_average)
+    return scored_result(
+        evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
+    )
+
+
+def model_errors(
+    runs: list[str],
+    split: str,
+    data_dir: str | Path | None = None,
+    dataset: str = "blank",
+    readout: str | None = None,
+    mirror_average: str | None = None,
+) -> Scored:
+    """One model's errors on a split: one run's (`tables.run_errors`, cached) or an ensemble's."""
+    if len(runs) > 1:
+        return ensemble_errors(runs, split, data_dir, dataset, readout, mirror_average)
+    return run_errors(
+        runs[0], split, data_dir, dataset=dataset, readout=readout, mirror_average=mirror_average
+    )
 
 
 def compare_runs(
@@ -84,6 +135,7 @@ def compare_runs(
     dataset: str = "blank",
     readouts: tuple[str | None, str | None] = (None, None),
     mirror_averages: tuple[str | None, str | None] = (None, None),
+    members: Members = (None, None),
 ) -> dict[str, Any]:
     """Runs `A-S` against `B-S` on `split` of `dataset` (with `folds`, `A-foldF-S` on their
     held-out folds of blank train):
@@ -92,17 +144,21 @@ def compare_runs(
     touches a block. `readouts` reads A's and B's targets by a read-out other than their runs'
     own (None: the run's own), and `mirror_averages` reads each side's worlds so
     (`model.mirror_average`), so that one run read two ways is a pair of arms; a side read so
-    is named `PREFIX (READOUT, mirror CHOICE)` in the report (`side_name`)."""
+    is named `PREFIX (READOUT, mirror CHOICE)` in the report (`side_name`). `members` makes a
+    side one ensemble of those seeds' runs (on the k-fold, one a fold)."""
     seeds = list(seeds)
-    sides = (("a", a, readouts[0], mirror_averages[0]), ("b", b, readouts[1], mirror_averages[1]))
+    sides = (
+        ("a", a, readouts[0], mirror_averages[0], members[0]),
+        ("b", b, readouts[1], mirror_averages[1], members[1]),
+    )
     if folds:
         split = "heldout"
         scored = {
             side: [
                 concatenated(
                     [
-                        run_errors(
-                            f"{prefix}-fold{f}-{s}",
+                        model_errors(
+                            [f"{prefix}-fold{f}-{s}" for s in model],
                             "heldout",
                             data_dir,
                             readout=readout,
@@ -111,32 +167,29 @@ def compare_runs(
                         for f in range(folds)
                     ]
                 )
-                for s in seeds
+                for model in models_of(seeds, ensemble)
             ]
-            for side, prefix, readout, mirror in sides
+            for side, prefix, readout, mirror, ensemble in sides
         }
     else:
         scored = {
             side: [
-                run_errors(
-                    f"{prefix}-{s}",
-                    split,
-                    data_dir,
-                    dataset=dataset,
-                    readout=readout,
-                    mirror_average=mirror,
+                model_errors(
+                    [f"{prefix}-{s}" for s in model], split, data_dir, dataset, readout, mirror
                 )
-                for s in seeds
+                for model in models_of(seeds, ensemble)
             ]
-            for side, prefix, readout, mirror in sides
+            for side, prefix, readout, mirror, ensemble in sides
         }
-    a, b = (side_name(prefix, readout, mirror) for _, prefix, readout, mirror in sides)
+    a, b = (side_name(p, readout, mirror, ensemble) for _, p, readout, mirror, ensemble in sides)
     moves = scored["a"][0].moves
     if not all(r.moves == moves for side in scored.values() for r in side):
         raise ValueError("the runs were scored on different examples")
     report: dict[str, Any] = {"split": split, "seeds": seeds, "folds": folds}
     if dataset != "blank":
         report["dataset"] = dataset
+    if any(members):
+        report["members"] = [list(m) if m else None for m in members]
     for side, prefix in (("a", a), ("b", b)):
         per_seed = [r.metrics for r in scored[side]]
         report[prefix] = {m: mean_std([x[m] for x in per_seed]) for m, _ in KEYS} | {
@@ -161,20 +214,28 @@ def compare_runs(
     return report
 
 
-def side_name(prefix: str, readout: str | None = None, mirror_average: str | None = None) -> str:
-    """A side's name in a report: its prefix, with how it was read when not as its runs were."""
-    asked = [readout or "", f"mirror {mirror_average}" if mirror_average else ""]
+def side_name(
+    prefix: str,
+    readout: str | None = None,
+    mirror_average: str | None = None,
+    members: Sequence[int] | None = None,
+) -> str:
+    """A side's name in a report: its prefix, with which seeds make it one model and how it was
+    read when not as its runs were."""
+    asked = [f"seeds {','.join(map(str, members))} as one" if members else ""]
+    asked += [readout or "", f"mirror {mirror_average}" if mirror_average else ""]
     return f"{prefix} ({', '.join(a for a in asked if a)})" if any(asked) else prefix
 
 
 def probe_errors_of(
-    run: str, probes: list[Probe], mirror_average: str | None = None
+    run: str | list[str], probes: list[Probe], mirror_average: str | None = None
 ) -> dict[str, np.ndarray]:
-    """(P,) source correct and target distance (block lengths) of one run on `probes`, each
-    world read as `mirror_average` says (None: as the run reads it)."""
+    """(P,) source correct and target distance (block lengths) of one run (or several as one
+    model) on `probes`, each world read as `mirror_average` says (None: as the run reads it)."""
     from blockmover.api import load
 
-    source, dist = probe_errors(probes, load(run, mirror_average=mirror_average).predict_many)
+    runs: str | list[str | Path] = run if isinstance(run, str) else list(run)
+    source, dist = probe_errors(probes, load(runs, mirror_average=mirror_average).predict_many)
     return {"source_correct": source, "target_error": dist}
 
 
@@ -186,40 +247,43 @@ def compare_probes(
     file: str | Path = SHIPPED,
     data_dir: str | Path | None = None,
     mirror_averages: tuple[str | None, str | None] = (None, None),
+    members: Members = (None, None),
 ) -> dict[str, Any]:
     """Runs `A-S` against `B-S` on a probe file. Without `folds` each run answers the probes of
     dev worlds; with `folds=K` run `A-foldF-S` answers the probes of the train scenes its fold
     held out (`data.split_folds`), so every train-world probe is answered by a model that never
     saw its world (nor, then, templated sentences in it). `b_minus_a` holds each metric's B - A,
-    its interval over start states and its interval over scenes. `mirror_averages` reads A's
-    and B's worlds as `compare_runs` does."""
+    its interval over start states and its interval over scenes. `mirror_averages` and
+    `members` make A's and B's sides as `compare_runs` does."""
     seeds = list(seeds)
     probes = read_probes(Path(file))
     if folds:  # fold f's runs answer the probes of the train scenes fold f held out
         train = load_split("train", data_dir)
         held = [{ex.scene for ex in split_folds(train, folds, f)[1]} for f in range(folds)]
         parts = [[p for p in probes if p.split == "train" and p.scene in h] for h in held]
-        names = [[f"{{}}-fold{f}-{s}" for f in range(folds)] for s in seeds]
+        where = [f"-fold{f}" for f in range(folds)]
     else:
         parts = [[p for p in probes if p.split == "dev"]]
-        names = [[f"{{}}-{s}"] for s in seeds]
+        where = [""]
     ordered = [p for part in parts for p in part]
-    sides = ((a, mirror_averages[0]), (b, mirror_averages[1]))
-    a, b = (side_name(prefix, None, mirror) for prefix, mirror in sides)
+    sides = ((a, mirror_averages[0], members[0]), (b, mirror_averages[1], members[1]))
+    a, b = (side_name(prefix, None, mirror, ensemble) for prefix, mirror, ensemble in sides)
 
-    def answered(prefix: str, mirror: str | None, row: list[str]) -> dict[str, np.ndarray]:
-        """One seed's runs of a side on their parts, each run asked once: (P,) per key."""
-        runs = [
-            probe_errors_of(n.format(prefix), part, mirror)
-            for n, part in zip(row, parts, strict=True)
-        ]
-        return {key: np.concatenate([r[key] for r in runs]) for _, key in KEYS}
+    def answered(prefix: str, mirror: str | None, model: list[int]) -> dict[str, np.ndarray]:
+        """One model of a side on every part, each fold's runs asked once: (P,) per key."""
+        answers = []
+        for w, part in zip(where, parts, strict=True):
+            runs = [f"{prefix}{w}-{s}" for s in model]
+            answers.append(probe_errors_of(runs if len(runs) > 1 else runs[0], part, mirror))
+        return {key: np.concatenate([r[key] for r in answers]) for _, key in KEYS}
 
     scored = {
-        name: [answered(prefix, mirror, row) for row in names]
-        for name, (prefix, mirror) in zip((a, b), sides, strict=True)
+        name: [answered(prefix, mirror, model) for model in models_of(seeds, ensemble)]
+        for name, (prefix, mirror, ensemble) in zip((a, b), sides, strict=True)
     }
     report: dict[str, Any] = {"file": str(file), "probes": len(ordered), "seeds": seeds}
+    if any(members):
+        report["members"] = [list(m) if m else None for m in members]
     for prefix, runs in scored.items():
         report[prefix] = {m: mean_std([float(r[key].mean()) for r in runs]) for m, key in KEYS}
     difference = paired_difference(scored[a], scored[b])  # (P,) seed-averaged B - A

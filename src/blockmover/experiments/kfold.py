@@ -18,15 +18,16 @@ from blockmover.errors import InputError
 from blockmover.experiments.runner import TrainReport, plan_fold_runs, train_runs
 
 
-def seeds_of(text: str) -> list[int]:
-    """A seed or an inclusive range, `0` or `0-4`, as the seeds it names."""
+def seeds_of(text: str, option: str = "--seeds") -> list[int]:
+    """A seed or an inclusive range, `0` or `0-4`, as the seeds it names (`option` is the flag
+    an error names)."""
     low, _, high = text.partition("-")
     try:
         seeds = list(range(int(low), int(high or low) + 1))
     except ValueError:
-        raise InputError(f"--seeds takes a seed or a range such as 0-4, not {text!r}") from None
+        raise InputError(f"{option} takes a seed or a range such as 0-4, not {text!r}") from None
     if not seeds:
-        raise InputError(f"--seeds {text!r} names no seed; give LOW-HIGH with LOW <= HIGH")
+        raise InputError(f"{option} {text!r} names no seed; give LOW-HIGH with LOW <= HIGH")
     return seeds
 
 

@@ -57,7 +57,8 @@ class Scored:
     moves: list[tuple[str, int]]  # (scene, start) per example
 
 
-def _scored(result) -> Scored:
+def scored_result(result: Any) -> Scored:
+    """A `SplitResult` as its metrics, per-example errors and moves."""
     moves = [(ex.scene, ex.start) for ex in result.examples]
     return Scored(dict(result.metrics), result.errors, moves)
 
@@ -100,7 +101,7 @@ def run_errors(
             | {"examples": examples, "errors": errors}
         ),
     )
-    return _scored(result)
+    return scored_result(result)
 
 
 class Scorer:
@@ -124,7 +125,7 @@ class Scorer:
 
             members = load_runs([r.folder for r in runs], self.device)
             result = evaluate_members(members, split, self.data_dir, combine=combine)
-            self.ensembles[key] = _scored(result)
+            self.ensembles[key] = scored_result(result)
         return self.ensembles[key]
 
     def best_combine(self, runs: Sequence[Run]) -> str:
