@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from blockmover import evaluate
 from blockmover.cli import app
 from blockmover.errors import InputError
 from blockmover.experiments import compare
@@ -143,12 +144,14 @@ def test_an_ensemble_side_is_one_model_paired_with_every_seed_of_the_other(monke
         asked.append(run)
         return runs.get(run, runs["A-0"])
 
-    def ensemble_errors(names, split, *rest):
+    def load_runs(names, mirror_average=None):
         asked.append(tuple(names))
-        return _scored([1, 1, 1], [2, 2, 2], moves)
+        return names
 
     monkeypatch.setattr(compare, "run_errors", run_errors)
-    monkeypatch.setattr(compare, "ensemble_errors", ensemble_errors)
+    monkeypatch.setattr(evaluate, "load_runs", load_runs)
+    monkeypatch.setattr(evaluate, "evaluate_members", lambda members, *a, **k: members)
+    monkeypatch.setattr(compare, "scored_result", lambda r: _scored([1, 1, 1], [2, 2, 2], moves))
     monkeypatch.setattr(compare, "touches_a_block", lambda *a: np.array([1, 0, 1], bool))
     report = compare.compare_runs("A", "B", "dev", [0, 1], members=(None, [0, 1, 2]))
     assert asked == ["A-0", "A-1", ("B-0", "B-1", "B-2")]  # the ensemble is scored once

@@ -91,24 +91,6 @@ def models_of(seeds: Sequence[int], members: Sequence[int] | None) -> list[list[
     return [list(members)] if members else [[s] for s in seeds]
 
 
-def ensemble_errors(
-    runs: list[str],
-    split: str,
-    data_dir: str | Path | None = None,
-    dataset: str = "blank",
-    readout: str | None = None,
-    mirror_average: str | None = None,
-) -> Scored:
-    """Several runs as one model (their ensemble) on a split, as `tables.run_errors` scores
-    one run (not cached: the ensemble has no folder of its own)."""
-    from blockmover.evaluate import evaluate_members, load_runs
-
-    members = load_runs(runs, mirror_average=mirror_average)
-    return scored_result(
-        evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
-    )
-
-
 def model_errors(
     runs: list[str],
     split: str,
@@ -117,11 +99,22 @@ def model_errors(
     readout: str | None = None,
     mirror_average: str | None = None,
 ) -> Scored:
-    """One model's errors on a split: one run's (`tables.run_errors`, cached) or an ensemble's."""
-    if len(runs) > 1:
-        return ensemble_errors(runs, split, data_dir, dataset, readout, mirror_average)
-    return run_errors(
-        runs[0], split, data_dir, dataset=dataset, readout=readout, mirror_average=mirror_average
+    """One model's errors on a split: one run's (`tables.run_errors`, cached in its folder) or
+    several runs' as one model, their ensemble (not cached: it has no folder of its own)."""
+    if len(runs) == 1:
+        return run_errors(
+            runs[0],
+            split,
+            data_dir,
+            dataset=dataset,
+            readout=readout,
+            mirror_average=mirror_average,
+        )
+    from blockmover.evaluate import evaluate_members, load_runs
+
+    members = load_runs(runs, mirror_average=mirror_average)
+    return scored_result(
+        evaluate_members(members, split, data_dir, dataset=dataset, readout=readout)
     )
 
 
