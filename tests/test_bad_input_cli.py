@@ -225,3 +225,13 @@ def test_api_cli_and_server_say_the_same(run, tmp_path, world) -> None:
     client = TestClient(create_app(DictPredictor(mover)), base_url="http://localhost")
     answer = client.post("/api/predict", json={"world": world, "instruction": "go"})
     assert answer.status_code == 422 and answer.json()["error"] == expected
+
+
+def test_a_sentence_given_where_a_run_folder_goes_is_named_and_the_option_shown(tmp_path) -> None:
+    world = tmp_path / "w.json"
+    world.write_text(GOOD)
+    args = ["predict", "--world", str(world), "move the left block to the right"]
+    line = assert_user_error(runner.invoke(app, args), "is not a run folder", "--instruction")
+    assert "'move the left block to the right'" in line
+    # With no sentence anywhere, the message says what to give.
+    assert_user_error(runner.invoke(app, ["predict", "--world", str(world)]), "--instruction")

@@ -382,6 +382,12 @@ def predict_command(
         err.print(f"wrote {len(result.examples)} predictions to {where}")
         return
     if instruction is None:
+        sentence = next((str(d) for d in run_dirs or [] if " " in str(d) and not d.exists()), None)
+        if sentence is not None:  # `predict --world W "move ..."`: the sentence taken as a run
+            raise InputError(
+                f"{sentence!r} is not a run folder: give the sentence with --instruction, "
+                f"e.g. blockmover predict --world W --instruction {sentence!r}"
+            )
         raise InputError("give --split S --output FILE, or --world/--scene with --instruction")
     with heavy_imports():
         from blockmover.worlds import read_labeled_world
