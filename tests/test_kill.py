@@ -86,7 +86,9 @@ def test_kill_mid_epoch_then_resume(tmp_path, data_dir, straight) -> None:
     process = _start_train(run, data_dir)
     try:
         _wait_for(lambda: len(_lines(run)) >= 1 and (run / STATE).exists())
-        time.sleep(0.3)  # into the second epoch
+        # Into the second epoch: half the first one's time, so that a fast machine (epochs of
+        # 0.13 s) is not past the last epoch when the kill lands, nor a slow one still saving.
+        time.sleep(0.5 * json.loads(_lines(run)[0])["seconds"])
     finally:
         process.send_signal(signal.SIGKILL)
         process.wait()
