@@ -813,6 +813,47 @@ def test_the_varied_grammar_asks_the_careful_questions_in_more_words() -> None:
     assert len(new) > 0.5 * len(drawn_varied)
 
 
+def test_the_counted_grammar_places_by_counted_and_diagonal_offsets_on_the_board() -> None:
+    """Its blocks are the careful grammar's; its targets lie three or four spaces from the
+    reference along one axis, or one space along both, on the table and on the board; none of
+    its relation phrasings is a paraphrased grammar's (those stay unseen)."""
+    from blockmover import probes as P
+    from blockmover.config import SyntheticGrammar
+    from blockmover.grammar import GRAMMARS, ON_BOARD
+
+    careful, counted = GRAMMARS[SyntheticGrammar.CAREFUL], GRAMMARS[SyntheticGrammar.COUNTED]
+    assert counted.descriptors.keys() == careful.descriptors.keys() and counted.on_board
+    assert not counted.relations.keys() & careful.relations.keys()
+    for _, offset in counted.relations.values():
+        steps = sorted(np.abs(offset).tolist())
+        assert offset[1] == 0 and steps in ([0.0, 0.0, 3.0], [0.0, 0.0, 4.0], [0.0, 1.0, 1.0])
+    paraphrased = {
+        phrase
+        for grammar in (P.PARAPHRASED, P.CAREFUL_PARAPHRASED)
+        for phrases, _ in grammar.relations.values()
+        for phrase in phrases
+    }
+    assert not paraphrased & {ph for phrases, _ in counted.relations.values() for ph in phrases}
+    rng = np.random.default_rng(5)
+    world = np.c_[rng.uniform(-5, 5, 10) * L, np.full(10, TABLE_Y), rng.uniform(-5, 5, 10) * L]
+    found = list(probes_of_world("train", "t", 0, world, np.random.default_rng(0), True, counted))
+    assert found
+    for probe in found:
+        _, relation, _ = probe.kind.split("|")
+        target = np.asarray(probe.target)
+        assert np.all(np.abs(target[[0, 2]]) <= ON_BOARD) and np.isclose(target[1], TABLE_Y)
+        offset = counted.relations[relation][1]
+        gaps = np.linalg.norm((world + offset * L - target)[:, [0, 2]], axis=1)  # (N,)
+        assert gaps.min() < 1e-3  # some block is the reference at that offset
+
+
+def test_counted_sentences_are_added_only_when_asked() -> None:
+    """`train.synthetic_counted` is 0 in every shipped config, so they train as before."""
+    from blockmover.config import load_config, shipped_configs
+
+    assert all(load_config(name).train.synthetic_counted == 0 for name in shipped_configs())
+
+
 def test_word_dropout_reads_words_as_unknown_and_never_padding() -> None:
     from blockmover.augment import drop_words
 

@@ -101,10 +101,12 @@ def synthetic_examples(
     seed: int = 0,
     grammar: SyntheticGrammar = SyntheticGrammar.BASE,
     core: float = 0.0,
+    first_note: int = 100,
 ) -> list[Example]:
     """Templated training examples (beyond the paper): `per_world` probes of `grammar` with drawn
     phrasings in each distinct start state of `examples` (train worlds only), as data.Example;
-    a `core` share of each world's drawn from the extended grammar's kinds (`build_probes`)."""
+    a `core` share of each world's drawn from the extended grammar's kinds (`build_probes`).
+    Their notes count from `first_note`, so that a second set's are not the first's."""
     worlds, seen = [], set()
     for ex in examples:
         if (ex.scene, ex.start) not in seen:
@@ -115,7 +117,7 @@ def synthetic_examples(
         Example(
             f"synthetic:{p.scene}",
             p.start,
-            100 + i,
+            first_note + i,
             p.instruction,
             np.asarray(p.world),
             p.source,

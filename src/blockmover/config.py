@@ -207,6 +207,7 @@ class SyntheticGrammar(Choice):
     EXTENDED = "extended"  # + more phrasings, third from an edge, rows, above / below, templates
     CAREFUL = "careful"  # + every clear block, corners, neighbours, stack tops, two spaces
     VARIED = "varied"  # the careful kinds in about twice the phrasings and templates
+    COUNTED = "counted"  # the careful blocks, three and four spaces and diagonals only
 
 
 class LabelSpelling(Choice):
@@ -349,6 +350,9 @@ class TrainConfig:
     # (its descriptors and relations, read as `synthetic_grammar` reads them), the rest from the
     # other kinds; 0: drawn alike from all (`grammar.build_probes`).
     synthetic_core: float = 0.0
+    # Templated instructions per train start state of the counted grammar's offsets only
+    # (`grammar.COUNTED`), beside `synthetic`'s; 0 adds none.
+    synthetic_counted: int = 0
     data: TrainData = TrainData.BLANK  # beyond the paper: the blank data, the labeled, or both
     labeled_per_epoch: int = 0  # labeled instructions drawn afresh each epoch (0: all of them)
     # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
@@ -436,6 +440,7 @@ RANGES: dict[str, Range] = {
     "train.mirror_vertical": Range(0, 1),
     "train.word_dropout": Range(0, 1, high_open=True),
     "train.synthetic": Range(0, 1000),
+    "train.synthetic_counted": Range(0, 1000),
     "train.synthetic_core": Range(0, 1),
     "train.average_from": Range(0, 100_000),
     "train.labeled_per_epoch": Range(0, 10_000_000),

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from blockmover.config import SyntheticGrammar
-from blockmover.constants import BLOCK_LENGTH
+from blockmover.constants import BLOCK_LENGTH, BOARD_HALF_EXTENT
 
 MARGIN = 0.75  # block lengths between the described block and the next candidate
 
@@ -186,6 +186,7 @@ class Grammar:
     careful: bool = False
     neighbours: dict = field(default_factory=dict)
     references: dict = field(default_factory=dict)
+    on_board: bool = False  # a target off the board (`BOARD_HALF_EXTENT`, its centre) is no cell
 
 
 def _more(table: dict, extra: dict, distinct: bool = False) -> dict:
@@ -399,6 +400,54 @@ the tallest stack, a block described through its neighbour (left, right, above, 
 a described block), and offsets of one and two spaces on every side."""
 
 
+ON_BOARD = BOARD_HALF_EXTENT - BLOCK_LENGTH / 2
+"""Metres: the farthest a block's centre stands from the board's centre in x or z."""
+_COUNTED_RELATIONS = {
+    **{
+        f"{name}-{count}": (
+            tuple(
+                phrase.format(word=word, count=count, side=side)
+                for phrase in (
+                    "{word} spaces {side}",
+                    "{word} blocks {side}",
+                    "{count} spaces {side}",
+                )
+                for side in sides
+            ),
+            np.array(offset) * count,
+        )
+        for name, sides, offset in _NEAR
+        for count, word in ((3, "three"), (4, "four"))
+    },
+    **{
+        f"{up}-{side}": (
+            (
+                f"diagonally {up} and to the {side} of",
+                f"{up} and to the {side} of",
+                f"one space {up} and one to the {side} of",
+            ),
+            np.array([dx, 0.0, dz]),
+        )
+        for up, dz in (("above", 1.0), ("below", -1.0))
+        for side, dx in (("left", -1.0), ("right", 1.0))
+    },
+}
+COUNTED = Grammar(
+    descriptors=CAREFUL.descriptors,
+    relations=_COUNTED_RELATIONS,
+    templates=CAREFUL.templates,
+    careful=True,
+    neighbours=CAREFUL.neighbours,
+    references=CAREFUL.references,
+    on_board=True,
+)
+"""The careful grammar's blocks placed by counted and diagonal offsets only: three and four
+spaces on every side, and one space diagonally, the target on the board. Where the crowd's
+target touches no block its sentences count spaces in 40% of cases, and `best` reads them no
+better than the rest (research/best-v12-rule.md). `train.synthetic_counted` adds its sentences
+beside `train.synthetic`'s, so the careful kinds keep their share."""
+
+
 _SIDES = ("left", "right")
 _EDGES = ("left", "right", "top", "bottom")
 _RANKS = (("second", "2nd"), ("third", "3rd"), ("fourth", "4th"))
@@ -554,6 +603,7 @@ GRAMMARS = {
     SyntheticGrammar.EXTENDED: EXTENDED,
     SyntheticGrammar.CAREFUL: CAREFUL,
     SyntheticGrammar.VARIED: VARIED,
+    SyntheticGrammar.COUNTED: COUNTED,
 }
 """`train.synthetic_grammar` -> its Grammar. `base` is the shipped probe set's own."""
 
@@ -732,6 +782,8 @@ def probes_of_world(
             free = gaps >= 0.6 * BLOCK_LENGTH  # (R,) else the cell is taken
             if grammar.careful:
                 free &= np.linalg.norm(targets - world[source], axis=1) >= 0.6 * BLOCK_LENGTH
+            if grammar.on_board:  # (R,) the block fits on the board
+                free &= (np.abs(targets[:, [0, 2]]) <= ON_BOARD).all(axis=1)
             rounded_targets = np.round(targets, 4).tolist()
             for rel, target, ok in zip(relations, rounded_targets, free, strict=True):
                 if ok:

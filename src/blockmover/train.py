@@ -47,6 +47,7 @@ from blockmover.config import (
     Config,
     PartSelection,
     Precision,
+    SyntheticGrammar,
     TrainConfig,
     config_to_dict,
 )
@@ -207,13 +208,21 @@ def _train(
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
     train_examples, dev_examples = selection_splits(cfg, data_dir)
+    blank = [ex for ex in train_examples if ex.labels is None]
     if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in blank train worlds
-        blank = [ex for ex in train_examples if ex.labels is None]
         train_examples = train_examples + synthetic_examples(
             blank,
             cfg.train.synthetic,
             grammar=cfg.train.synthetic_grammar,
             core=cfg.train.synthetic_core,
+        )
+    if cfg.train.synthetic_counted > 0:  # beyond the paper: counted offsets, beside those
+        train_examples = train_examples + synthetic_examples(
+            blank,
+            cfg.train.synthetic_counted,
+            seed=1,
+            grammar=SyntheticGrammar.COUNTED,
+            first_note=100 + len(train_examples),
         )
     vocab = Vocab.build(
         vocabulary_texts(train_examples), cfg.train.vocab_min_count, cfg.model.label_spelling
