@@ -343,17 +343,30 @@ _NEAR = (  # each side of the board: its words after a distance ("two spaces lef
     ("above", ("above",), [0.0, 0.0, 1.0]),
     ("below", ("below",), [0.0, 0.0, -1.0]),
 )
-_TWO_SPACES = {
-    f"{name}-2": (
-        tuple(
-            phrase.format(side=side)
-            for phrase in ("two spaces {side}", "two blocks {side}", "2 spaces {side}")
-            for side in sides
-        ),
-        np.array(offset) * 2.0,
-    )
-    for name, sides, offset in _NEAR
-}
+
+
+def _spaces(counts: tuple[tuple[int, str], ...]) -> dict:
+    """Relations `SIDE-COUNT` ("two spaces left of", "2 spaces left of"): COUNT steps of
+    `_NEAR` on each side, for each (count, its word) of `counts`, side by side."""
+    return {
+        f"{name}-{count}": (
+            tuple(
+                phrase.format(word=word, count=count, side=side)
+                for phrase in (
+                    "{word} spaces {side}",
+                    "{word} blocks {side}",
+                    "{count} spaces {side}",
+                )
+                for side in sides
+            ),
+            np.array(offset) * float(count),
+        )
+        for name, sides, offset in _NEAR
+        for count, word in counts
+    }
+
+
+_TWO_SPACES = _spaces(((2, "two"),))
 CAREFUL = Grammar(
     descriptors=_more(
         EXTENDED.descriptors,
@@ -403,22 +416,7 @@ a described block), and offsets of one and two spaces on every side."""
 ON_BOARD = BOARD_HALF_EXTENT - BLOCK_LENGTH / 2
 """Metres: the farthest a block's centre stands from the board's centre in x or z."""
 _COUNTED_RELATIONS = {
-    **{
-        f"{name}-{count}": (
-            tuple(
-                phrase.format(word=word, count=count, side=side)
-                for phrase in (
-                    "{word} spaces {side}",
-                    "{word} blocks {side}",
-                    "{count} spaces {side}",
-                )
-                for side in sides
-            ),
-            np.array(offset) * count,
-        )
-        for name, sides, offset in _NEAR
-        for count, word in ((3, "three"), (4, "four"))
-    },
+    **_spaces(((3, "three"), (4, "four"))),
     **{
         f"{up}-{side}": (
             (
