@@ -438,8 +438,8 @@ def test_shipped_weights_hold_the_config_of_their_name(name: str) -> None:
 
 
 def test_the_shipped_models_are_three_seeds_as_one() -> None:
-    """`best` v10 is v9's seeds 0, 1 and 2, their ensemble (docs/best.md), and `labeled` three
-    seeds of its config (docs/labeled.md)."""
+    """`best` v14 is seeds 0, 1 and 2 of its config, their ensemble (docs/best.md), and
+    `labeled` three seeds of its config (docs/labeled.md)."""
     from blockmover.predict import shipped_runs
 
     for dataset, name in (("blank", "best"), ("labeled", "labeled")):
@@ -848,10 +848,13 @@ def test_the_counted_grammar_places_by_counted_and_diagonal_offsets_on_the_board
 
 
 def test_counted_sentences_are_added_only_when_asked() -> None:
-    """`train.synthetic_counted` is 0 in every shipped config, so they train as before."""
+    """`train.synthetic_counted` is 8 in `best` (v14, research/best-v14-rule.md) and 0 in every
+    other shipped config, so those train as before."""
     from blockmover.config import load_config, shipped_configs
 
-    assert all(load_config(name).train.synthetic_counted == 0 for name in shipped_configs())
+    counted = {name: load_config(name).train.synthetic_counted for name in shipped_configs()}
+    assert counted.pop("best") == 8
+    assert counted and all(n == 0 for n in counted.values())
 
 
 def test_word_dropout_reads_words_as_unknown_and_never_padding() -> None:

@@ -443,7 +443,9 @@ COUNTED = Grammar(
 spaces on every side, and one space diagonally, the target on the board. Where the crowd's
 target touches no block its sentences count spaces in 40% of cases, and `best` reads them no
 better than the rest (research/best-v12-rule.md). `train.synthetic_counted` adds its sentences
-beside `train.synthetic`'s, so the careful kinds keep their share."""
+beside `train.synthetic`'s, so the careful kinds keep their share; `best` adds 8 per start state
+(v14), for the source gain on clear instructions they bring (research/best-v14-rule.md), not for
+the crowd's counted targets, which they did not move."""
 
 
 _SIDES = ("left", "right")

@@ -77,7 +77,7 @@ class TrainedModel:
 
 SHIPPED_WEIGHTS = {"blank": "best", "labeled": "labeled"}
 """Dataset -> the folder under `weights/` of the weights that read its worlds when no run
-folder is given: `best` (v10: seeds 0, 1 and 2 of the `best` config as one model, an ensemble;
+folder is given: `best` (v14: seeds 0, 1 and 2 of the `best` config as one model, an ensemble;
 docs/best.md) and, for labeled worlds, `labeled` (seeds 0, 1 and 2 of the `labeled` config, as
 one model; docs/labeled.md). An install without `labeled` reads labeled worlds with `best`,
 which reads both kinds."""

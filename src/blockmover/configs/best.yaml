@@ -4,7 +4,8 @@
 # its blocks reading their digit or logo labels (docs/labeled.md); its templated sentences read
 # as a careful reader reads (v6); each target axis reading its own reference block, trained on
 # the distance itself, its weights averaged over epochs (v7); trained 30 epochs, not 20 (v8);
-# each world read as given and mirrored, the two readings averaged (v9).
+# each world read as given and mirrored, the two readings averaged (v9); 8 more templated
+# sentences per start state placed by three and four spaces or diagonally (v14).
 # Each key is one lever; all but the epoch count are off in the paper's configs.
 name: best
 model:
@@ -23,6 +24,7 @@ train:
   synthetic: 16  # templated instructions per blank train start state
   synthetic_grammar: careful  # stack tops, corners, fourth, neighbours, two spaces (v6)
   synthetic_core: 0.5  # half of them of the extended grammar's kinds: rows, third, above/below
+  synthetic_counted: 8  # and 8 more: three and four spaces away, or diagonal (v14)
   data: both  # the blank and the labeled training sentences; blank dev selects
   labeled_per_epoch: 2500  # labeled sentences drawn afresh each epoch
   average_from: 5  # from the 5th epoch on, the running mean of the end-of-epoch weights (v7)
