@@ -17,7 +17,7 @@ import torch
 
 from blockmover.config import GlobalNoise, SyntheticGrammar, TrainConfig
 from blockmover.constants import BLOCK_LENGTH
-from blockmover.data import PAD, UNK, Batch, Example, vertical_mirror_table
+from blockmover.data import PAD, SYNTHETIC, UNK, Batch, Example, vertical_mirror_table
 from blockmover.grammar import GRAMMARS, build_probes
 
 __all__ = ["VerticalMirror", "add_noise", "drop_words", "mirror_batch", "synthetic_examples"]
@@ -115,7 +115,7 @@ def synthetic_examples(
     probes = build_probes({"train": worlds}, per_world, seed, False, GRAMMARS[grammar], core)
     return [
         Example(
-            f"synthetic:{p.scene}",
+            f"{SYNTHETIC}{p.scene}",
             p.start,
             first_note + i,
             p.instruction,

@@ -496,7 +496,11 @@ def length_bucketed_batches(
 
 
 def epoch_rows(
-    data: Batch, labeled_per_epoch: int, generator: torch.Generator
+    data: Batch,
+    labeled_per_epoch: int,
+    generator: torch.Generator,
+    templated: torch.Tensor | None = None,
+    templated_share: float = 1.0,
 ) -> tuple[torch.Tensor | None, torch.Tensor]:
     """The rows one training epoch takes and the keys its batches are bucketed by (beyond the
     paper).
@@ -506,16 +510,36 @@ def epoch_rows(
     drawn afresh each epoch (0: all of them), so the 2,500 blank sentences are not drowned by
     the 11,900 labeled ones and an epoch stays short; the keys put the two kinds in separate
     batches, so a blank batch runs on its 10 blocks, not the labeled worlds' 20.
+
+    `templated` (B,) bool marks the templated rows (`train.synthetic`); with `templated_share`
+    below 1, that share of them is drawn afresh each epoch (after the labeled draw) and the
+    others sit the epoch out: a larger pool of templated sentences, no longer epochs, and the
+    crowd's sentences a larger part of each. At 1 nothing is drawn, so the random stream and
+    the rows are as before.
     """
-    if data.labels is None:
+    rows = None if data.labels is None else torch.arange(len(data))
+    labeled = None if data.labels is None else (data.labels[..., 0] != PAD).any(-1)  # (B,)
+    if labeled is not None and 0 < labeled_per_epoch < int(labeled.sum()):
+        count = int(labeled.sum())
+        drawn = torch.arange(len(data))[labeled][torch.randperm(count, generator=generator)]
+        rows = torch.cat([torch.arange(len(data))[~labeled], drawn[:labeled_per_epoch]])
+        rows = rows.sort().values
+    if templated is not None and templated_share < 1.0:
+        rows = torch.arange(len(data)) if rows is None else rows
+        pool = templated[rows]  # (R,): which of the epoch's rows are templated
+        count = int(pool.sum())
+        kept = round(templated_share * count)
+        drawn = rows[pool][torch.randperm(count, generator=generator)[:kept]]
+        rows = torch.cat([rows[~pool], drawn]).sort().values
+    if rows is None:
         return None, data.lengths
-    labeled = (data.labels[..., 0] != PAD).any(-1)  # (B,)
-    rows = torch.arange(len(data))
-    if 0 < labeled_per_epoch < int(labeled.sum()):
-        drawn = rows[labeled][torch.randperm(int(labeled.sum()), generator=generator)]
-        rows = torch.cat([rows[~labeled], drawn[:labeled_per_epoch]]).sort().values
+    if labeled is None:
+        return rows, data.lengths[rows]
     return rows, data.lengths[rows] + labeled[rows] * LABELED_KEY
 
+
+SYNTHETIC = "synthetic:"
+"""The scene of a templated training example starts so (`augment.synthetic_examples`)."""
 
 LABELED_KEY = 10_000
 """Added to a labeled row's length when bucketing: longer than any instruction, so a pool sorts

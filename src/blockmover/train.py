@@ -53,6 +53,7 @@ from blockmover.config import (
 )
 from blockmover.constants import BLOCK_LENGTH
 from blockmover.data import (
+    SYNTHETIC,
     Batch,
     Vocab,
     epoch_rows,
@@ -228,6 +229,7 @@ def _train(
         vocabulary_texts(train_examples), cfg.train.vocab_min_count, cfg.model.label_spelling
     )
     train_batch = make_batch(train_examples, vocab)
+    templated = torch.tensor([ex.scene.startswith(SYNTHETIC) for ex in train_examples])  # (B,)
     mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
     vertical = VerticalMirror.of(vocab.words) if cfg.train.mirror_vertical > 0 else None
     dev_batch = make_batch(dev_examples, vocab).to(device)
@@ -276,6 +278,7 @@ def _train(
                 device,
                 mirror_ids,
                 vertical,
+                templated,
             )
             scored = model
             if average is not None and average.holds(epoch):
@@ -355,12 +358,16 @@ def _train_epoch(
     device: torch.device,
     mirror_ids: torch.Tensor | None = None,
     vertical: VerticalMirror | None = None,
+    templated: torch.Tensor | None = None,
 ) -> dict[str, float]:
-    """One pass over the shuffled training set; returns mean losses."""
+    """One pass over the shuffled training set (its rows: `data.epoch_rows`); returns mean
+    losses. `templated` (B,) bool marks the templated rows, for `train.synthetic_share`."""
     model.train()
     criterion.train()
     totals = torch.zeros(3)
-    chosen, keys = epoch_rows(data, cfg.train.labeled_per_epoch, generator)
+    chosen, keys = epoch_rows(
+        data, cfg.train.labeled_per_epoch, generator, templated, cfg.train.synthetic_share
+    )
     for rows in length_bucketed_batches(keys, cfg.train.batch_size, generator):
         rows = rows if chosen is None else chosen[rows]
         batch = data.index(rows)
