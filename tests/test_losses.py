@@ -161,3 +161,43 @@ def test_criterion_reads_loss_source():
     criterion = Criterion(LossConfig(source=SourceLoss.POSITION, source_weight=1.0), 1)
     losses = criterion(out, torch.tensor([1, 0]), torch.zeros(2, 3), Stage(0), torch.Generator())
     assert losses["source"].item() == pytest.approx((4.0 + 0.0) / 2)  # (2, 0, 0) off, then exact
+
+
+def test_a_target_weight_scales_each_instructions_target_terms_and_not_its_source():
+    out, source, target = (
+        _toy_output(),
+        torch.tensor([0, 1]),
+        torch.tensor([[1.0, 1, 2], [0, 0, 1]]),
+    )
+    gold = torch.tensor([[True, False], [False, True]])
+    cfg = LossConfig(reference_weight=1.0)
+    criterion = Criterion(cfg, sentence_dim=1)
+    plain = criterion(out, source, target, Stage(0), torch.Generator(), gold)
+    ones = criterion(out, source, target, Stage(0), torch.Generator(), gold, torch.ones(2))
+    for name in ("source", "target", "reference", "total", "target_distance"):
+        assert torch.equal(plain[name], ones[name])  # weights of 1 change no bit
+    half = criterion(out, source, target, Stage(0), torch.Generator(), gold, torch.tensor([1, 0.5]))
+    assert torch.equal(half["source"], plain["source"])
+    assert torch.equal(half["target_distance"], plain["target_distance"])  # logged unweighted
+    squared = ((target - out.expected_target) ** 2).sum(-1)  # (B,)
+    torch.testing.assert_close(half["target"], (squared * torch.tensor([1, 0.5])).mean())
+    assert half["reference"] < plain["reference"]
+
+
+def test_a_target_weight_of_zero_takes_the_instructions_target_gradient_away():
+    offset = torch.zeros(2, 3, requires_grad=True)
+    out = _output(torch.zeros(2, 2), offset, torch.ones(2, 2, 3))
+    criterion = Criterion(LossConfig(), sentence_dim=1)
+    target = torch.tensor([[1.0, 1, 2], [0, 0, 1]])
+    losses = criterion(
+        out,
+        torch.tensor([0, 0]),
+        target,
+        Stage(0),
+        torch.Generator(),
+        None,
+        torch.tensor([1.0, 0.0]),
+    )
+    losses["target"].backward()
+    assert offset.grad is not None
+    assert offset.grad[0].abs().sum() > 0 and torch.equal(offset.grad[1], torch.zeros(3))

@@ -356,6 +356,10 @@ class TrainConfig:
     # The share of the templated instructions (`synthetic` and `synthetic_counted` together)
     # drawn afresh each epoch, the others sitting it out (`data.epoch_rows`); 1: all of them.
     synthetic_share: float = 1.0
+    # The weight of a templated instruction's target terms (the expectation loss and the
+    # reference loss) against a crowd sentence's 1 (`losses.Criterion`); its source term keeps
+    # weight 1. 1: no weights, the unweighted means.
+    synthetic_target_weight: float = 1.0
     data: TrainData = TrainData.BLANK  # beyond the paper: the blank data, the labeled, or both
     labeled_per_epoch: int = 0  # labeled instructions drawn afresh each epoch (0: all of them)
     # Beyond the paper: from this epoch on (1-based count of finished epochs; 0 = off), the
@@ -446,6 +450,7 @@ RANGES: dict[str, Range] = {
     "train.synthetic_counted": Range(0, 1000),
     "train.synthetic_core": Range(0, 1),
     "train.synthetic_share": Range(0, 1),
+    "train.synthetic_target_weight": Range(0, 100),
     "train.average_from": Range(0, 100_000),
     "train.labeled_per_epoch": Range(0, 10_000_000),
     "train.folds": Range(0, 28),  # the train split has 28 scenes

@@ -106,13 +106,16 @@ def expectation_loss(
     output: ModelOutput,
     target: torch.Tensor,
     distance: TargetDistance = TargetDistance.SQUARED,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The distance between t_gt (B, 3) and t_E in block lengths, mean over the batch: squared,
     the paper's L_exp, or (`loss.target_distance: euclidean`, beyond the paper) the distance
     itself, which the target mean reports and whose minimiser under doubt is a median rather
-    than a mean (a prediction that commits to the likelier reading instead of splitting two)."""
+    than a mean (a prediction that commits to the likelier reading instead of splitting two).
+    `weight` (B,), beyond the paper, scales each instruction's term before the mean."""
     squared = ((target - output.expected_target) ** 2).sum(-1)  # (B,)
-    return TARGET_DISTANCES[TargetDistance(distance)](squared).mean()
+    per_instruction = TARGET_DISTANCES[TargetDistance(distance)](squared)  # (B,)
+    return (per_instruction if weight is None else per_instruction * weight).mean()
 
 
 def sample_targets(
@@ -140,16 +143,21 @@ def sample_targets(
 LOSS_NAMES = ("source", "target", "baseline")
 
 
-def reference_loss(output: ModelOutput, gold: torch.Tensor) -> torch.Tensor:
+def reference_loss(
+    output: ModelOutput, gold: torch.Tensor, weight: torch.Tensor | None = None
+) -> torch.Tensor:
     """Beyond the paper: -log P(R in gold), the reference distribution told which blocks the
     target touches, mean over the instructions that have a gold reference (zero if none has).
-    The paper leaves R latent; here it is weakly supervised (`loss.reference_weight`)."""
+    The paper leaves R latent; here it is weakly supervised (`loss.reference_weight`).
+    `weight` (B,) scales each instruction's term before the mean."""
     logits = output.need("reference_logits")  # (B, N)
     has = gold.any(-1)  # (B,)
     if not bool(has.any()):
         return logits.sum() * 0.0
     log_probs = torch.log_softmax(logits, -1)  # (B, N)
     log_gold = torch.logsumexp(log_probs.masked_fill(~gold, float("-inf")), -1)  # (B,)
+    if weight is not None:
+        log_gold = log_gold * weight  # (B,)
     return -log_gold[has].mean()
 
 
@@ -193,13 +201,17 @@ class Criterion(nn.Module):
         stage: Stage,
         generator: torch.Generator,
         gold_reference: torch.Tensor | None = None,
+        target_weight: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """`source` (B,) gold block indices, `target` (B, 3) gold positions in block lengths,
         `gold_reference` (B, N) the gold reference blocks (`features.gold_references`), read only
-        when `loss.reference_weight` > 0."""
+        when `loss.reference_weight` > 0. `target_weight` (B,), beyond the paper, scales each
+        instruction's target terms (the expectation loss and the reference loss) before their
+        means (`train.synthetic_target_weight`); None, the paper's unweighted means. The logged
+        `target_distance` stays the unweighted mean."""
         losses = {
             "source": self.source_loss(output, source),
-            **self._target(output, target, stage, generator),
+            **self._target(output, target, stage, generator, target_weight),
         }
         w = self.weights
         # A fixed association, source + (target + baseline): a float sum depends on it, and the
@@ -210,22 +222,30 @@ class Criterion(nn.Module):
         if w["reference"] > 0:  # beyond the paper; absent, the paper's sum is untouched
             if gold_reference is None:
                 raise ValueError("loss.reference_weight > 0 needs the gold reference blocks")
-            losses["reference"] = reference_loss(output, gold_reference)
+            losses["reference"] = reference_loss(output, gold_reference, target_weight)
             total = total + w["reference"] * losses["reference"]
         return {**losses, "total": total}
 
     def _target(
-        self, output: ModelOutput, target: torch.Tensor, stage: Stage, generator: torch.Generator
+        self,
+        output: ModelOutput,
+        target: torch.Tensor,
+        stage: Stage,
+        generator: torch.Generator,
+        weight: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """The "target", "baseline" and "target_distance" entries of one stage."""
         zero = target.new_zeros(())
         if stage.samples == 0:
-            loss = expectation_loss(output, target, self.cfg.target_distance)
+            loss = expectation_loss(output, target, self.cfg.target_distance, weight)
+            logged = loss.detach()
+            if weight is not None:  # the logged distance stays the unweighted one
+                logged = expectation_loss(output, target, self.cfg.target_distance).detach()
             squared = self.cfg.target_distance == TargetDistance.SQUARED
             return {
                 "target": loss if self.training else loss.detach(),
                 "baseline": zero,
-                "target_distance": loss.detach().sqrt() if squared else loss.detach(),
+                "target_distance": logged.sqrt() if squared else logged,
             }
         predicted, log_prob = sample_targets(
             output, self.cfg.samples, stage.samples, self.cfg.offset_std, generator
@@ -236,6 +256,8 @@ class Criterion(nn.Module):
             return {"target": objective, "baseline": zero, "target_distance": objective}
         baseline = self.baseline(output.need("offset_sentence").detach())  # (B, 1)
         advantage = (distance - baseline).detach()  # (B, K)
+        if weight is not None:
+            advantage = advantage * weight[:, None]  # (B, K)
         return {
             "target": (advantage * log_prob).mean(),
             "baseline": ((baseline - distance.detach()) ** 2).mean(),

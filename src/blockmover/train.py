@@ -384,7 +384,12 @@ def _train_epoch(
             out = forward(model, batch)
         out = out.float()  # the loss in float32 (float32 tensors are returned as they are)
         gold = None if gold is None else gold.to(device)
-        losses = criterion(out, batch.source, batch.target / BLOCK_LENGTH, stage, generator, gold)
+        weight = None  # the templated sentences' target terms, weighted (beyond the paper)
+        if cfg.train.synthetic_target_weight != 1.0 and templated is not None:
+            weight = 1.0 + templated[rows].float() * (cfg.train.synthetic_target_weight - 1.0)
+            weight = weight.to(device)  # (B,)
+        target = batch.target / BLOCK_LENGTH  # (B, 3)
+        losses = criterion(out, batch.source, target, stage, generator, gold, weight)
         loss = losses["total"]
         if not torch.isfinite(loss):
             raise TrainingError(

@@ -1,13 +1,19 @@
-"""Which rows a training epoch takes (`data.epoch_rows`): labeled and templated draws."""
+"""The templated sentences' two levers: a share drawn each epoch (`data.epoch_rows`, with the
+labeled draw) and the weight of their target terms (`train.synthetic_target_weight`)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from toys import tiny_config, toy_batch
 
 from blockmover.config import load_config
 from blockmover.data import LABELED_KEY, PAD, Batch, epoch_rows
 from blockmover.errors import ConfigError
+from blockmover.losses import Criterion, annealing_schedule
+from blockmover.model import build_model
+from blockmover.optim import Adam
+from blockmover.train import _train_epoch
 
 
 def _batch(rows: int, labeled: int = 0) -> Batch:
@@ -74,3 +80,32 @@ def test_a_synthetic_share_outside_zero_to_one_is_refused():
     with pytest.raises(ConfigError, match="synthetic_share"):
         load_config("best", ["train.synthetic_share=1.5"])
     assert load_config("best").train.synthetic_share == 1.0
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.25])
+def test_the_training_step_weights_only_the_templated_rows_targets(weight):
+    given = []
+
+    class Spy(Criterion):
+        def forward(self, *args, **kwargs):
+            given.append(args[6] if len(args) > 6 else kwargs.get("target_weight"))
+            return super().forward(*args, **kwargs)
+
+    vocab, batch = toy_batch(8)
+    templated = torch.arange(8) >= 3  # rows 3-7 templated
+    cfg = tiny_config("full", [f"train.synthetic_target_weight={weight}", "train.batch_size=8"])
+    model = build_model(cfg.model, len(vocab))
+    criterion = Spy(cfg.loss, model.sentence_dim)
+    optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
+    stage = annealing_schedule(cfg.loss, 1)[0]
+    generator = torch.Generator().manual_seed(0)
+    cpu = torch.device("cpu")
+    _train_epoch(
+        model, criterion, optimizer, batch, cfg, stage, generator, cpu, None, None, templated
+    )
+    assert len(given) == 1
+    if weight == 1.0:
+        assert given[0] is None  # no weights: the unweighted means, bit for bit
+    else:
+        # one batch of all 8 rows, in the bucketed order: each row's weight by its kind
+        assert sorted(given[0].tolist()) == [weight] * 5 + [1.0] * 3
