@@ -517,15 +517,14 @@ def epoch_rows(
     crowd's sentences a larger part of each. At 1 nothing is drawn, so the random stream and
     the rows are as before.
     """
-    rows = None if data.labels is None else torch.arange(len(data))
+    every = torch.arange(len(data))
     labeled = None if data.labels is None else (data.labels[..., 0] != PAD).any(-1)  # (B,)
+    rows = None if labeled is None else every
     if labeled is not None and 0 < labeled_per_epoch < int(labeled.sum()):
-        count = int(labeled.sum())
-        drawn = torch.arange(len(data))[labeled][torch.randperm(count, generator=generator)]
-        rows = torch.cat([torch.arange(len(data))[~labeled], drawn[:labeled_per_epoch]])
-        rows = rows.sort().values
+        drawn = every[labeled][torch.randperm(int(labeled.sum()), generator=generator)]
+        rows = torch.cat([every[~labeled], drawn[:labeled_per_epoch]]).sort().values
     if templated is not None and templated_share < 1.0:
-        rows = torch.arange(len(data)) if rows is None else rows
+        rows = every if rows is None else rows
         pool = templated[rows]  # (R,): which of the epoch's rows are templated
         count = int(pool.sum())
         kept = round(templated_share * count)
