@@ -361,7 +361,8 @@ def _train_epoch(
     templated: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """One pass over the shuffled training set (its rows: `data.epoch_rows`); returns mean
-    losses. `templated` (B,) bool marks the templated rows, for `train.synthetic_share`."""
+    losses. `templated` (B,) bool marks the templated rows, for `train.synthetic_share` and
+    `train.synthetic_target_weight`."""
     model.train()
     criterion.train()
     totals = torch.zeros(3)
