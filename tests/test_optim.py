@@ -3,6 +3,7 @@ resume states, clear errors for a state that does not fit, and no torch._dynamo 
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from typing import Any
 
@@ -11,8 +12,8 @@ import torch
 from torch import nn
 from toys import imports_torch_dynamo
 
-from blockmover.config import AdamKernel
-from blockmover.optim import Adam
+from blockmover.config import AdamKernel, LrSchedule
+from blockmover.optim import LR_SCHEDULES, Adam, epoch_lr
 
 
 def _model(seed: int = 0) -> nn.Sequential:
@@ -102,3 +103,59 @@ def test_the_fused_kernel_makes_the_same_update_up_to_rounding() -> None:
     for p, q in zip(reference.parameters(), fused.parameters(), strict=True):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
     assert optimizer.state_dict()["param_groups"][0]["fused"] is True
+
+
+def test_the_cosine_schedule_falls_from_one_towards_zero_and_constant_keeps_the_rate() -> None:
+    assert LR_SCHEDULES[LrSchedule.COSINE](0, 1) == 1.0  # one epoch: the rate itself
+    for epochs in (2, 20, 30):
+        factors = [LR_SCHEDULES[LrSchedule.COSINE](e, epochs) for e in range(epochs)]
+        assert factors[0] == 1.0
+        assert all(a > b for a, b in itertools.pairwise(factors))  # strictly falling
+        assert 0.0 < factors[-1] < 0.5 + 1e-12  # never 0, and past the middle by the end
+        # Halfway through the epochs it takes half the rate (the cosine's middle).
+        if epochs % 2 == 0:
+            assert factors[epochs // 2] == pytest.approx(0.5)
+    for schedule in LR_SCHEDULES:  # every schedule starts at the configured rate
+        assert epoch_lr(3e-4, schedule, 0, 20) == pytest.approx(3e-4)
+    assert epoch_lr(1e-3, LrSchedule.CONSTANT, 17, 20) == 1e-3  # the value itself, unrounded
+    assert epoch_lr(1e-3, LrSchedule.COSINE, 19, 20) == pytest.approx(1e-3 * 0.0061558, rel=1e-4)
+
+
+@pytest.mark.slow
+def test_a_run_steps_at_its_epochs_scheduled_rate_through_a_resume(tmp_path, data_dir) -> None:
+    """Each Adam step of epoch e uses lr(e); a run stopped after its first epoch and resumed
+    ends with the uninterrupted run's weights bit for bit (the rate needs no saved state)."""
+    from toys import TINY
+
+    from blockmover.checkpoint import LAST, load_weights
+    from blockmover.config import load_config
+    from blockmover.train import train
+
+    seen: list[float] = []
+    step = Adam.step
+
+    def recording(self: Adam) -> None:
+        seen.append(self.group["lr"])
+        step(self)
+
+    def stop_after_first(row: dict[str, Any]) -> None:
+        raise KeyboardInterrupt  # as a Ctrl-C after the first epoch's state is saved
+
+    cfg = load_config(
+        "full", [*TINY, "train.batch_size=512", "train.lr_schedule=cosine", "train.epochs=3"]
+    )
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Adam, "step", recording)
+        train(cfg, tmp_path / "straight", data_dir, progress=False)
+        steps = len(seen) // 3
+        expected = [epoch_lr(1e-3, LrSchedule.COSINE, e, 3) for e in range(3)]
+        assert expected[0] > expected[1] > expected[2] > 0
+        assert seen == [rate for rate in expected for _ in range(steps)]
+        with pytest.raises(KeyboardInterrupt):
+            train(cfg, tmp_path / "resumed", data_dir, progress=False, on_epoch=stop_after_first)
+        seen.clear()
+        train(cfg, tmp_path / "resumed", data_dir, progress=False)
+        assert seen == [rate for rate in expected[1:] for _ in range(steps)]
+    straight = load_weights(tmp_path / "straight" / LAST)[0]
+    resumed = load_weights(tmp_path / "resumed" / LAST)[0]
+    assert all(torch.equal(straight[k], resumed[k]) for k in straight)

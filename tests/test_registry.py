@@ -19,6 +19,7 @@ from blockmover.config import (
     Features,
     LabelSpelling,
     LastHiddenContext,
+    LrSchedule,
     ModelKind,
     PartSelection,
     Precision,
@@ -40,7 +41,7 @@ from blockmover.losses import SOURCE_LOSSES, TARGET_DISTANCES, Criterion, Stage
 from blockmover.model import MODELS, build_model
 from blockmover.model.attention import ATTENTION, LAST_HIDDEN_CONTEXTS
 from blockmover.model.output import LOSS_READOUTS, TARGET_READOUTS
-from blockmover.optim import ADAM_KERNELS
+from blockmover.optim import ADAM_KERNELS, LR_SCHEDULES
 from blockmover.probes import GRAMMARS
 from blockmover.spelling import SPELLINGS
 from blockmover.train import CLIP_SCOPES, PART_SELECTION, PRECISIONS, SELECTION
@@ -61,6 +62,7 @@ def test_every_choice_has_its_registry_entry():
         PartSelection: PART_SELECTION,
         Precision: PRECISIONS,
         AdamKernel: ADAM_KERNELS,
+        LrSchedule: LR_SCHEDULES,
         SyntheticGrammar: GRAMMARS,
         LabelSpelling: SPELLINGS,
         TargetDistance: TARGET_DISTANCES,

@@ -199,6 +199,14 @@ class AdamKernel(Choice):
     FUSED = "fused"  # one pass over each tensor: several times faster, other rounding
 
 
+class LrSchedule(Choice):
+    """`train.lr_schedule`: the learning rate of each epoch (`optim.LR_SCHEDULES`; beyond the
+    paper, whose Adam keeps 1e-3)."""
+
+    CONSTANT = "constant"  # train.lr every epoch (the paper's tables)
+    COSINE = "cosine"  # epoch e of E at train.lr * (1 + cos(pi e / E)) / 2 (SGDR, 2017)
+
+
 class SyntheticGrammar(Choice):
     """`train.synthetic_grammar`: the templates, phrasings, descriptors and relations the
     templated training sentences are drawn from (`grammar.GRAMMARS`; beyond the paper)."""
@@ -321,6 +329,7 @@ class TrainConfig:
     epochs: int = 20  # ours (dev: the best epochs fall between 8 and 20)
     batch_size: int = 32  # ours
     lr: float = 1e-3  # paper
+    lr_schedule: LrSchedule = LrSchedule.CONSTANT  # ours: the lr of each epoch (optim.LR_SCHEDULES)
     weight_decay: float = 1e-6  # ours (paper: "weight decay for all trainable variables")
     clip_norm: float = 5.0  # ours (paper: clipping on the LSTM parameters)
     clip_scope: ClipScope = ClipScope.JOINT  # ours: what one clip spans in a two-model family

@@ -15,13 +15,14 @@ torch.optim.Adam load into it and the other way round.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import math
+from collections.abc import Callable, Iterable
 from typing import Any, cast
 
 import torch
 from torch.optim.adam import adam as adam_update
 
-from blockmover.config import AdamKernel
+from blockmover.config import AdamKernel, LrSchedule
 
 ADAM_KERNELS: dict[AdamKernel, dict[str, bool | None]] = {
     AdamKernel.SINGLE_TENSOR: {"foreach": True, "fused": None},
@@ -38,6 +39,26 @@ loop; docs/speed.md). In whole epochs of `best` that is below the machine's drif
 
 `fused` makes one pass over each tensor (1.1-1.8 ms a step), its parameters within ~3e-8 of the
 loop's after 40 steps."""
+
+
+LR_SCHEDULES: dict[LrSchedule, Callable[[int, int], float]] = {
+    LrSchedule.CONSTANT: lambda epoch, epochs: 1.0,
+    LrSchedule.COSINE: lambda epoch, epochs: (1.0 + math.cos(math.pi * epoch / epochs)) / 2.0,
+}
+"""`train.lr_schedule` -> the factor on `train.lr` of epoch `epoch` (0-based) of `epochs`.
+
+Beyond the paper, whose Adam keeps one rate. `cosine` (SGDR's annealing without restarts,
+Loshchilov & Hutter 2017, by epoch): 1 at the first epoch, falling to (1 + cos(pi (E-1) / E)) / 2
+at the last (0.006 for 20 epochs), never 0. A function of the epoch alone, so a resumed run
+needs no state for it (`resume`)."""
+
+
+def epoch_lr(lr: float, schedule: LrSchedule, epoch: int, epochs: int) -> float:
+    """The learning rate of epoch `epoch` of `epochs`: `lr` itself under `constant` (so the
+    paper's configs keep their numbers bit for bit), else `lr` times the schedule's factor."""
+    if schedule == LrSchedule.CONSTANT:
+        return lr
+    return lr * LR_SCHEDULES[LrSchedule(schedule)](epoch, epochs)
 
 
 class Adam:
@@ -70,6 +91,10 @@ class Adam:
         }
         # Per parameter index, created at its first gradient as torch.optim.Adam does.
         self.state: dict[int, dict[str, torch.Tensor]] = {}
+
+    def set_lr(self, lr: float) -> None:
+        """The rate of the steps from now on (`train.lr_schedule`, set at each epoch's start)."""
+        self.group["lr"] = lr
 
     def zero_grad(self, set_to_none: bool = True) -> None:
         for p in self.params:

@@ -45,6 +45,7 @@ from blockmover.config import (
     AdamKernel,
     ClipScope,
     Config,
+    LrSchedule,
     PartSelection,
     Precision,
     SyntheticGrammar,
@@ -68,7 +69,7 @@ from blockmover.files import plain_cause
 from blockmover.losses import Criterion, Stage, annealing_schedule
 from blockmover.model import ModelFamily, build_model
 from blockmover.model.output import forward
-from blockmover.optim import Adam
+from blockmover.optim import Adam, epoch_lr
 from blockmover.resume import (
     provenance,
     restore,
@@ -267,6 +268,9 @@ def _train(
         for epoch in range(resume.start_epoch, cfg.train.epochs):
             began = time.perf_counter()
             stage = schedule[epoch]
+            optimizer.set_lr(
+                epoch_lr(cfg.train.lr, LrSchedule(cfg.train.lr_schedule), epoch, cfg.train.epochs)
+            )
             losses = _train_epoch(
                 model,
                 criterion,
