@@ -121,12 +121,7 @@ def test_vertical_mirror_flips_z_of_labeled_examples_and_keeps_pick_up() -> None
 def test_a_training_epoch_calls_the_vertical_mirror_with_its_probability() -> None:
     """`train.mirror_vertical` reaches the training step: each batch goes through the mirror
     with the config's probability, and the step trains on what it returns."""
-    from toys import tiny_config, toy_batch
-
-    from blockmover.losses import Criterion, annealing_schedule
-    from blockmover.model import build_model
-    from blockmover.optim import Adam
-    from blockmover.train import _train_epoch
+    from toys import tiny_config, toy_batch, toy_epoch
 
     calls: list[tuple[float, Batch, Batch]] = []
 
@@ -138,16 +133,7 @@ def test_a_training_epoch_calls_the_vertical_mirror_with_its_probability() -> No
 
     vocab, batch = toy_batch(8, labeled=True)
     cfg = tiny_config("full", ["train.mirror_vertical=1.0", "train.batch_size=4"])
-    model = build_model(cfg.model, len(vocab))
-    criterion = Criterion(cfg.loss, model.sentence_dim)
-    optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
-    stage = annealing_schedule(cfg.loss, 1)[0]
-    spy = Spy.of(vocab.words)
-    generator = torch.Generator().manual_seed(0)
-    _train_epoch(
-        model, criterion, optimizer, batch, cfg, stage, generator, torch.device("cpu"),
-        vertical=spy,
-    )  # fmt: skip
+    toy_epoch(cfg, vocab, batch, vertical=Spy.of(vocab.words))
     assert len(calls) == 2 and all(p == 1.0 for p, _, _ in calls)
     for _, given, returned in calls:
         assert torch.allclose(returned.target[:, 2], -given.target[:, 2])
@@ -874,24 +860,12 @@ def test_word_dropout_reads_words_as_unknown_and_never_padding() -> None:
 def test_a_training_epoch_drops_words_only_when_asked() -> None:
     """`train.word_dropout` reaches the training step; at 0 (every shipped config) the step
     draws nothing more, so its losses are the same as before the key existed."""
-    from toys import tiny_config, toy_batch
-
-    from blockmover.losses import Criterion, annealing_schedule
-    from blockmover.model import build_model
-    from blockmover.optim import Adam
-    from blockmover.train import _train_epoch
+    from toys import tiny_config, toy_batch, toy_epoch
 
     def epoch(extra: list[str]) -> dict:
         torch.manual_seed(0)
         vocab, batch = toy_batch(8)
-        cfg = tiny_config("full", ["train.batch_size=4", *extra])
-        model = build_model(cfg.model, len(vocab))
-        criterion = Criterion(cfg.loss, model.sentence_dim)
-        optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
-        stage = annealing_schedule(cfg.loss, 1)[0]
-        generator = torch.Generator().manual_seed(0)
-        cpu = torch.device("cpu")
-        return _train_epoch(model, criterion, optimizer, batch, cfg, stage, generator, cpu)
+        return toy_epoch(tiny_config("full", ["train.batch_size=4", *extra]), vocab, batch)
 
     base = epoch([])
     assert epoch(["train.word_dropout=0.0"]) == base

@@ -5,15 +5,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from toys import tiny_config, toy_batch
+from toys import tiny_config, toy_batch, toy_epoch
 
 from blockmover.config import load_config
 from blockmover.data import LABELED_KEY, PAD, Batch, epoch_rows
 from blockmover.errors import ConfigError
-from blockmover.losses import Criterion, annealing_schedule
-from blockmover.model import build_model
-from blockmover.optim import Adam
-from blockmover.train import _train_epoch
+from blockmover.losses import Criterion
 
 
 def _batch(rows: int, labeled: int = 0) -> Batch:
@@ -94,15 +91,7 @@ def test_the_training_step_weights_only_the_templated_rows_targets(weight):
     vocab, batch = toy_batch(8)
     templated = torch.arange(8) >= 3  # rows 3-7 templated
     cfg = tiny_config("full", [f"train.synthetic_target_weight={weight}", "train.batch_size=8"])
-    model = build_model(cfg.model, len(vocab))
-    criterion = Spy(cfg.loss, model.sentence_dim)
-    optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
-    stage = annealing_schedule(cfg.loss, 1)[0]
-    generator = torch.Generator().manual_seed(0)
-    cpu = torch.device("cpu")
-    _train_epoch(
-        model, criterion, optimizer, batch, cfg, stage, generator, cpu, None, None, templated
-    )
+    toy_epoch(cfg, vocab, batch, Spy, templated=templated)
     assert len(given) == 1
     if weight == 1.0:
         assert given[0] is None  # no weights: the unweighted means, bit for bit

@@ -60,6 +60,27 @@ def forward(model, batch):
     return model(batch.words, batch.lengths, batch.world, batch.block_mask, batch.labels)
 
 
+def toy_epoch(cfg: Config, vocab: Vocab, batch, criterion_type=None, **epoch_args) -> dict:
+    """One `train._train_epoch` of a fresh model of `cfg` over `batch` (a new Adam, the first
+    annealing stage, generator seed 0, the CPU); `epoch_args` go to `_train_epoch` (`vertical`,
+    `templated`, ...). `criterion_type` replaces `losses.Criterion`, for a spy."""
+    import torch
+
+    from blockmover.losses import Criterion, annealing_schedule
+    from blockmover.model import build_model
+    from blockmover.optim import Adam
+    from blockmover.train import _train_epoch
+
+    model = build_model(cfg.model, len(vocab))
+    criterion = (criterion_type or Criterion)(cfg.loss, model.sentence_dim)
+    optimizer = Adam(list(model.parameters()) + list(criterion.parameters()), 1e-3, 0.0)
+    stage = annealing_schedule(cfg.loss, 1)[0]
+    generator = torch.Generator().manual_seed(0)
+    return _train_epoch(
+        model, criterion, optimizer, batch, cfg, stage, generator, torch.device("cpu"), **epoch_args
+    )
+
+
 def imports_torch_dynamo(code: str) -> bool:
     """Whether running `code` in a fresh interpreter leaves torch._dynamo imported (about 1 s
     of start-up on the Xeon machine)."""
