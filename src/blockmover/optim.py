@@ -50,7 +50,8 @@ LR_SCHEDULES: dict[LrSchedule, Callable[[int, int], float]] = {
 Beyond the paper, whose Adam keeps one rate. `cosine` (SGDR's annealing without restarts,
 Loshchilov & Hutter 2017, by epoch): 1 at the first epoch, falling to (1 + cos(pi (E-1) / E)) / 2
 at the last (0.006 for 20 epochs), never 0. A function of the epoch alone, so a resumed run
-needs no state for it (`resume`)."""
+needs no state for it (`resume`); a run resumed with another `train.epochs` follows the new
+count's schedule from the epoch it resumes at."""
 
 
 def epoch_lr(lr: float, schedule: LrSchedule, epoch: int, epochs: int) -> float:
