@@ -19,6 +19,7 @@ import statistics
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
+from typing import cast
 
 import torch
 
@@ -64,7 +65,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--words", type=int, default=24, help="words a sentence")
     args = parser.parse_args(argv)
     torch.manual_seed(0)
-    model = build_model(load_config(args.config).model, VOCABULARY)
+    model = cast(torch.nn.Module, build_model(load_config(args.config).model, VOCABULARY))
     attention = next(m for m in model.modules() if isinstance(m, CnnAttention))
     lstm = next(m for m in model.modules() if isinstance(m, torch.nn.LSTM))
     hidden = torch.randn(BATCH, args.words, lstm.hidden_size, requires_grad=True)
