@@ -6,7 +6,7 @@ CNN attention convolutions and of its LSTM, at a batch of the training's size.
 
 Says whether bf16 hardware (AVX512-BF16, AMX) speeds up what an epoch spends, apart from the
 epoch's other work and this machine's drift between runs. Prints one JSON object: the GEMM
-rates in GFLOP/s (best of `--repeats`) and, per precision, each kernel's forward and backward
+rates in GFLOP/s (`bench.gemm_gflops`, the rate bench.py reports) and, per precision, each kernel's forward and backward
 in milliseconds (the median of `--repeats`, the least of three rounds alternated with the other
 precision). Not a test.
 """
@@ -18,40 +18,27 @@ import json
 import statistics
 import time
 from collections.abc import Callable
-from contextlib import AbstractContextManager
 from typing import cast
 
 import torch
+from bench import gemm_gflops  # the GEMM rate bench.py reports
 
-from blockmover.config import load_config
+from blockmover.config import Precision, load_config
 from blockmover.model import build_model
 from blockmover.model.attention import CnnAttention
+from blockmover.train import PRECISIONS  # the training step's own autocast contexts
 
 VOCABULARY = 900  # about the train vocabulary's size
 BATCH = 32  # `train.batch_size`
-PRECISIONS: dict[str, Callable[[], AbstractContextManager]] = {
-    "fp32": lambda: torch.autocast("cpu", enabled=False),
-    "bf16": lambda: torch.autocast("cpu", dtype=torch.bfloat16),
-}
+CPU = torch.device("cpu")
 
 
-def gemm_gflops(dtype: torch.dtype, repeats: int) -> float:
-    """The rate of a (768 x 1024) @ (1024 x 512) product in `dtype`, best of `repeats`."""
-    a, b = torch.randn(768, 1024, dtype=dtype), torch.randn(1024, 512, dtype=dtype)
-    best = float("inf")
-    for _ in range(repeats):
-        began = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - began)
-    return 2 * 768 * 1024 * 512 / best / 1e9
-
-
-def median_ms(step: Callable[[], torch.Tensor], precision: str, repeats: int) -> float:
+def median_ms(step: Callable[[], torch.Tensor], precision: Precision, repeats: int) -> float:
     """Median milliseconds of `step`'s forward under `precision` and its backward."""
     times = []
     for _ in range(repeats + 3):  # three to warm up
         began = time.perf_counter()
-        with PRECISIONS[precision]():
+        with PRECISIONS[precision](CPU):
             out = step()
         out.float().sum().backward()
         times.append(time.perf_counter() - began)
@@ -77,15 +64,15 @@ def main(argv: list[str] | None = None) -> dict:
     }
     report: dict = {"threads": torch.get_num_threads(), "batch": BATCH, "words": args.words}
     report["gemm_gflops"] = {
-        name: round(gemm_gflops(dtype, args.repeats), 1)
-        for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))
+        Precision.FP32.value: round(gemm_gflops(dtype=torch.float32), 1),
+        Precision.BF16.value: round(gemm_gflops(dtype=torch.bfloat16), 1),
     }
     for name, step in kernels.items():
-        readings: dict[str, list[float]] = {p: [] for p in PRECISIONS}
+        readings: dict[Precision, list[float]] = {p: [] for p in PRECISIONS}
         for _ in range(3):  # alternated, three rounds
             for precision in PRECISIONS:
                 readings[precision].append(median_ms(step, precision, args.repeats))
-        report[f"{name}_ms"] = {p: round(min(r), 2) for p, r in readings.items()}
+        report[f"{name}_ms"] = {p.value: round(min(r), 2) for p, r in readings.items()}
     print(json.dumps(report, indent=2))
     return report
 

@@ -55,10 +55,9 @@ count's schedule from the epoch it resumes at."""
 
 
 def epoch_lr(lr: float, schedule: LrSchedule, epoch: int, epochs: int) -> float:
-    """The learning rate of epoch `epoch` of `epochs`: `lr` itself under `constant` (so the
-    paper's configs keep their numbers bit for bit), else `lr` times the schedule's factor."""
-    if schedule == LrSchedule.CONSTANT:
-        return lr
+    """The learning rate of epoch `epoch` of `epochs`: `lr` times the schedule's factor (under
+    `constant` 1.0, and `lr * 1.0` is `lr` exactly, so the paper's configs keep their numbers
+    bit for bit)."""
     return lr * LR_SCHEDULES[LrSchedule(schedule)](epoch, epochs)
 
 
