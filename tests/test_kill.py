@@ -155,3 +155,25 @@ def test_kill_reproduce_leaves_no_trainer_and_the_rerun_reuses(
     assert not report.training.failed
     assert [json.loads(line)["epoch"] for line in _lines(second)] == [0, 1]
     assert (out / "table2.md").exists()
+
+
+def test_a_write_killed_before_its_rename_is_tidied_by_the_next_lock_holder(tmp_path) -> None:
+    # The writer dies by -9 between syncing its temporary file and renaming it into place.
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / LAST).write_bytes(b"old weights")
+    (run / ".notes.tmp").write_text("a user's own file")  # not a name write_file gives
+    script = textwrap.dedent(
+        f"""
+        import os, signal
+        from blockmover import files
+        os.replace = lambda src, dst: os.kill(os.getpid(), signal.SIGKILL)
+        files.write_file({str(run / LAST)!r}, b"new weights")
+        """
+    )
+    killed = subprocess.run([sys.executable, "-c", script], timeout=120)
+    assert killed.returncode == -signal.SIGKILL
+    left = sorted(p.name for p in run.iterdir())
+    assert len(left) == 3 and (run / LAST).read_bytes() == b"old weights", left
+    with lock_run_folder(run):
+        assert sorted(p.name for p in run.iterdir()) == [".lock", ".notes.tmp", LAST]

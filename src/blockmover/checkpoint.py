@@ -29,7 +29,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save
 
 from blockmover.errors import CheckpointError, RunError
-from blockmover.files import plain_cause, write_file
+from blockmover.files import plain_cause, remove_temporaries, write_file
 
 BEST, LAST, STATE, METRICS = "best.safetensors", "last.safetensors", "state.pt", "metrics.jsonl"
 LOCK = ".lock"
@@ -161,7 +161,9 @@ def lock_run_folder(run_dir: Path) -> Iterator[None]:
 
     An OS lock (`flock` on `.lock`): the kernel releases it when its holder exits, however it
     exits, so a run killed with -9 never leaves a stale lock and a resume never waits. The lock
-    file itself stays (deleting it would let two writers lock two different files).
+    file itself stays (deleting it would let two writers lock two different files). A writer
+    killed in the middle of a write leaves that write's temporary file (`files.write_file`);
+    whoever takes the lock next removes it (`files.remove_temporaries`).
     """
     import fcntl  # Unix; the trainer runs on Linux and macOS
 
@@ -181,6 +183,7 @@ def lock_run_folder(run_dir: Path) -> Iterator[None]:
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        remove_temporaries(run_dir)  # no live write is under way: the lock is ours
         yield
     finally:
         os.close(fd)  # releases the lock

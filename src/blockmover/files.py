@@ -5,7 +5,9 @@ the shipped weights) goes through `write_file`: the bytes go to a temporary file
 folder, are synced to the disk, and the temporary file is renamed over the final name. A rename
 within one folder is atomic, so a reader sees the old file or the whole new one, never a part;
 a full disk, a read-only mount or a refused permission leaves what was there before as it was,
-and the temporary file is removed. A symlink at the final name is replaced, never written
+and the temporary file is removed. A writer killed between the two (-9, or Ray cancelling its
+task) leaves the temporary file beside an intact final one; the run folder's next lock holder
+removes it (`remove_temporaries`). A symlink at the final name is replaced, never written
 through, and the new file gets the mode of any new file (0666 less the umask, 0644 usually).
 
 The bytes are written with `os.write`, so the one place a disk can refuse them is here, and an
@@ -19,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import re
 import secrets
 import sys
 from pathlib import Path
@@ -55,9 +58,27 @@ def write_error(path: Path, err: OSError) -> WriteError:
     return WriteError(path, plain_cause(err), err.errno)
 
 
+TEMPORARY = re.compile(r"\..+\.[0-9a-f]{12}\.tmp")  # the names `_temporary` gives
+
+
 def _temporary(path: Path) -> Path:
     # The final name shortened: the temporary one must fit where the final one fits.
     return path.parent / f".{path.name[:200]}.{secrets.token_hex(6)}.tmp"
+
+
+def remove_temporaries(folder: str | Path) -> list[str]:
+    """Delete the temporary files `write_file` left in `folder` when its writer was killed
+    (-9, or Ray cancelling a task) between creating one and renaming it into place; returns
+    their names. The final files are whole either way: this only tidies. Call it only while
+    holding the folder's writer lock, so that no live write's temporary is taken."""
+    removed = []
+    with contextlib.suppress(OSError):
+        for entry in os.scandir(folder):
+            if TEMPORARY.fullmatch(entry.name) and entry.is_file(follow_symlinks=False):
+                with contextlib.suppress(OSError):
+                    os.unlink(entry.path)
+                    removed.append(entry.name)
+    return removed
 
 
 def make_folder(folder: str | Path, for_path: str | Path | None = None) -> Path:

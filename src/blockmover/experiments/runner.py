@@ -480,6 +480,10 @@ def train_runs(
                 ray.cancel(ref, force=True)  # every run file is renamed into place: safe
             with contextlib.suppress(Exception):
                 ray.wait(list(running), num_returns=len(running), timeout=30)
+            from blockmover.experiments.cluster import wait_for_lock
+
+            for run in running.values():  # a write the kill cut short left its temporary file:
+                wait_for_lock(run.spec.folder, timeout=10)  # the lock, once free, removes it
             raise _stopped(stop, specs, report, [r.spec.name for r in running.values()]) from None
         finally:
             report.seconds = time.perf_counter() - began
