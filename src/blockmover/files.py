@@ -66,19 +66,16 @@ def _temporary(path: Path) -> Path:
     return path.parent / f".{path.name[:200]}.{secrets.token_hex(6)}.tmp"
 
 
-def remove_temporaries(folder: str | Path) -> list[str]:
+def remove_temporaries(folder: str | Path) -> None:
     """Delete the temporary files `write_file` left in `folder` when its writer was killed
-    (-9, or Ray cancelling a task) between creating one and renaming it into place; returns
-    their names. The final files are whole either way: this only tidies. Call it only while
-    holding the folder's writer lock, so that no live write's temporary is taken."""
-    removed = []
+    (-9, or Ray cancelling a task) between creating one and renaming it into place. The final
+    files are whole either way: this only tidies. Call it only while holding the folder's
+    writer lock, so that no live write's temporary is taken."""
     with contextlib.suppress(OSError):
         for entry in os.scandir(folder):
             if TEMPORARY.fullmatch(entry.name) and entry.is_file(follow_symlinks=False):
                 with contextlib.suppress(OSError):
                     os.unlink(entry.path)
-                    removed.append(entry.name)
-    return removed
 
 
 def make_folder(folder: str | Path, for_path: str | Path | None = None) -> Path:
