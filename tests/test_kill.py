@@ -21,6 +21,7 @@ from safetensors.torch import load_file
 from toys import TINY, alive, lock_holder
 from typer.testing import CliRunner
 
+from blockmover import files
 from blockmover.checkpoint import BEST, LAST, METRICS, STATE, lock_run_folder
 from blockmover.cli import app
 from blockmover.experiments.runner import reproduce
@@ -163,6 +164,9 @@ def test_a_write_killed_before_its_rename_is_tidied_by_the_next_lock_holder(tmp_
     run.mkdir()
     (run / LAST).write_bytes(b"old weights")
     (run / ".notes.tmp").write_text("a user's own file")  # not a name write_file gives
+    # A score cache's temporary: `compare` may be writing it now, without the lock.
+    cache = files._temporary(run / "eval-heldout.json")
+    cache.write_text("a live write")
     script = textwrap.dedent(
         f"""
         import os, signal
@@ -174,6 +178,6 @@ def test_a_write_killed_before_its_rename_is_tidied_by_the_next_lock_holder(tmp_
     killed = subprocess.run([sys.executable, "-c", script], timeout=120)
     assert killed.returncode == -signal.SIGKILL
     left = sorted(p.name for p in run.iterdir())
-    assert len(left) == 3 and (run / LAST).read_bytes() == b"old weights", left
+    assert len(left) == 4 and (run / LAST).read_bytes() == b"old weights", left
     with lock_run_folder(run):
-        assert sorted(p.name for p in run.iterdir()) == [".lock", ".notes.tmp", LAST]
+        assert sorted(p.name for p in run.iterdir()) == [cache.name, ".lock", ".notes.tmp", LAST]

@@ -33,6 +33,9 @@ from blockmover.files import plain_cause, remove_temporaries, write_file
 
 BEST, LAST, STATE, METRICS = "best.safetensors", "last.safetensors", "state.pt", "metrics.jsonl"
 LOCK = ".lock"
+# The score caches `experiments.tables` writes into a run folder without taking its lock: a
+# lock holder must not take their temporaries, which may be a live write's.
+EVAL_CACHE = "eval-"
 
 
 def write_text(path: Path, text: str) -> None:
@@ -163,7 +166,8 @@ def lock_run_folder(run_dir: Path) -> Iterator[None]:
     exits, so a run killed with -9 never leaves a stale lock and a resume never waits. The lock
     file itself stays (deleting it would let two writers lock two different files). A writer
     killed in the middle of a write leaves that write's temporary file (`files.write_file`);
-    whoever takes the lock next removes it (`files.remove_temporaries`).
+    whoever takes the lock next removes it (`files.remove_temporaries`), but for those of the
+    score caches (`EVAL_CACHE`), which are written without the lock.
     """
     import fcntl  # Unix; the trainer runs on Linux and macOS
 
@@ -183,7 +187,7 @@ def lock_run_folder(run_dir: Path) -> Iterator[None]:
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        remove_temporaries(run_dir)  # no live write is under way: the lock is ours
+        remove_temporaries(run_dir, spare=(EVAL_CACHE,))  # no live write of ours is under way
         yield
     finally:
         os.close(fd)  # releases the lock

@@ -66,14 +66,19 @@ def _temporary(path: Path) -> Path:
     return path.parent / f".{path.name[:200]}.{secrets.token_hex(6)}.tmp"
 
 
-def remove_temporaries(folder: str | Path) -> None:
+def remove_temporaries(folder: str | Path, spare: tuple[str, ...] = ()) -> None:
     """Delete the temporary files `write_file` left in `folder` when its writer was killed
     (-9, or Ray cancelling a task) between creating one and renaming it into place. The final
     files are whole either way: this only tidies. Call it only while holding the folder's
-    writer lock, so that no live write's temporary is taken."""
+    writer lock, so that no live write's temporary is taken; the temporaries of files whose
+    names start with one of `spare` are kept (files that others write without that lock)."""
     with contextlib.suppress(OSError):
         for entry in os.scandir(folder):
-            if TEMPORARY.fullmatch(entry.name) and entry.is_file(follow_symlinks=False):
+            if (
+                TEMPORARY.fullmatch(entry.name)
+                and not entry.name[1:].startswith(spare)
+                and entry.is_file(follow_symlinks=False)
+            ):
                 with contextlib.suppress(OSError):
                     os.unlink(entry.path)
 

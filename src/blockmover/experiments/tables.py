@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from blockmover.checkpoint import BEST, write_text
+from blockmover.checkpoint import BEST, EVAL_CACHE, write_text
 from blockmover.constants import METRIC_COLUMNS, format_metric
 from blockmover.experiments.paper import TABLES, Row
 from blockmover.metrics import bootstrap_moves
@@ -79,7 +79,7 @@ def run_errors(
     from blockmover.evaluate import evaluate_members, load_runs
 
     folder = Path(folder)
-    name = f"eval-{split}" if dataset == "blank" else f"eval-{dataset}-{split}"
+    name = f"{EVAL_CACHE}{split}" if dataset == "blank" else f"{EVAL_CACHE}{dataset}-{split}"
     name += f"-{readout}" if readout else ""
     cache = folder / (f"{name}-mirror-{mirror_average}.json" if mirror_average else f"{name}.json")
     if cache.exists() and cache.stat().st_mtime >= (folder / BEST).stat().st_mtime:
