@@ -375,6 +375,10 @@ class TrainConfig:
     # weights scored, selected and saved are the running mean of the end-of-epoch weights
     # (stochastic weight averaging, Izmailov et al. 2018; `selection.WeightAverage`).
     average_from: int = 0
+    # Beyond the paper: start from another run's weights, not a fresh initialisation
+    # (`warmstart`): a run folder, a weights file, or shipped:NAME (the weights that ship inside
+    # the package, the member of this run's seed). "": a fresh model, as in the paper.
+    init_from: str = ""
     # Scene-grouped k-fold inside train (docs/best.md): with folds = K > 0, the
     # train scenes of fold `fold` (`data.split_folds`) replace dev for scoring and selection,
     # and the model trains on the other K - 1 folds. 0: the paper's train/dev split.

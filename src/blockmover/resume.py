@@ -37,9 +37,11 @@ from blockmover.losses import Criterion
 from blockmover.model import ModelFamily
 from blockmover.optim import Adam
 from blockmover.selection import PartChoice, WeightAverage
+from blockmover.warmstart import StartWeights
 
 __all__ = [
     "Resume",
+    "check_same_start",
     "provenance",
     "restore",
     "resumable",
@@ -159,15 +161,43 @@ def restore(
 
 
 def write_run_files(
-    cfg: Config, out_dir: Path, vocab: Vocab, device: torch.device, fresh: bool
+    cfg: Config,
+    out_dir: Path,
+    vocab: Vocab,
+    device: torch.device,
+    fresh: bool,
+    start: dict[str, Any] | None = None,
 ) -> None:
     """config.yaml and config.json (a resumed run may have more epochs); in a new folder also
-    vocab.json and provenance.json. Each through a temporary file and a rename."""
+    vocab.json and provenance.json, which records the weights the run started from (`start`,
+    `warmstart.StartWeights.record`) under "init_from". Each through a temporary file and a
+    rename."""
     write_text(out_dir / "config.yaml", config_yaml(cfg))
     write_text(out_dir / "config.json", json.dumps(config_to_dict(cfg), indent=2))
     if fresh:
+        made = provenance(cfg, device)
+        if start is not None:
+            made["init_from"] = start
         write_text(out_dir / "vocab.json", json.dumps(vocab.to_list()))
-        write_text(out_dir / "provenance.json", json.dumps(provenance(cfg, device), indent=2))
+        write_text(out_dir / "provenance.json", json.dumps(made, indent=2))
+
+
+def check_same_start(out_dir: Path, start: StartWeights) -> None:
+    """A resumed run that started from other weights (`train.init_from`) must find the same
+    file there: its vocabulary begins with theirs. TrainingError otherwise."""
+    path = out_dir / "provenance.json"
+    try:
+        began = json.loads(path.read_text(encoding="utf-8")).get("init_from") or {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        raise RunError(
+            f"{path} is missing or not readable, and it says what this run started from; "
+            "delete the run folder to start over"
+        ) from None
+    if not isinstance(began, dict) or began.get("sha256") != start.record["sha256"]:
+        raise TrainingError(
+            f"{out_dir} started from other weights than {start.record['path']} holds now "
+            f"(train.init_from={start.record['value']}); give another --out or delete it"
+        )
 
 
 def resumable(values: dict[str, Any]) -> dict[str, Any]:

@@ -71,6 +71,7 @@ from blockmover.model import ModelFamily, build_model
 from blockmover.model.output import forward
 from blockmover.optim import Adam, epoch_lr
 from blockmover.resume import (
+    check_same_start,
     provenance,
     restore,
     resume_point,
@@ -87,6 +88,7 @@ from blockmover.selection import (
     score_split,
     selection_score,
 )
+from blockmover.warmstart import load_start, read_start, start_vocab
 
 __all__ = [  # selection's and augment's names stay importable from here
     "CLIP_SCOPES",
@@ -209,6 +211,10 @@ def _train(
         )
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
+    # Read before the data loads: weights that cannot be used name themselves at once.
+    start = read_start(cfg.train.init_from, cfg.seed) if cfg.train.init_from else None
+    if start is not None and resume.start_epoch > 0:
+        check_same_start(out_dir, start)
     train_examples, dev_examples = selection_splits(cfg, data_dir)
     blank = [ex for ex in train_examples if ex.labels is None]
     if cfg.train.synthetic > 0:  # beyond the paper: templated sentences in blank train worlds
@@ -226,9 +232,11 @@ def _train(
             grammar=SyntheticGrammar.COUNTED,
             first_note=100 + len(train_examples),
         )
-    vocab = Vocab.build(
-        vocabulary_texts(train_examples), cfg.train.vocab_min_count, cfg.model.label_spelling
-    )
+    texts = vocabulary_texts(train_examples)
+    if start is None:
+        vocab = Vocab.build(texts, cfg.train.vocab_min_count, cfg.model.label_spelling)
+    else:  # beyond the paper: the start's words keep their ids (`warmstart`)
+        vocab = start_vocab(start, texts, cfg.train.vocab_min_count, cfg.model.label_spelling)
     train_batch = make_batch(train_examples, vocab)
     templated = torch.tensor([ex.scene.startswith(SYNTHETIC) for ex in train_examples])  # (B,)
     mirror_ids = torch.tensor(mirror_table(vocab.words))  # (V,)
@@ -238,6 +246,8 @@ def _train(
     torch.manual_seed(cfg.seed)
     generator = torch.Generator().manual_seed(cfg.seed)
     model = build_model(cfg.model, len(vocab))
+    if start is not None and resume.start_epoch == 0:  # a resumed run restores its own weights
+        load_start(model, start)
     model.to(device)
     criterion = Criterion(cfg.loss, model.sentence_dim).to(device)
     params = list(model.parameters()) + list(criterion.parameters())
@@ -251,7 +261,14 @@ def _train(
         restore(out_dir, model, criterion, optimizer, generator, average, choice)
     metrics_log = read_metrics(out_dir)[: resume.start_epoch]
     # Written only once the folder is known to be usable: a resume that fails leaves it as it was.
-    write_run_files(cfg, out_dir, vocab, device, fresh=resume.start_epoch == 0)
+    write_run_files(
+        cfg,
+        out_dir,
+        vocab,
+        device,
+        fresh=resume.start_epoch == 0,
+        start=None if start is None else start.record,
+    )
     schedule = annealing_schedule(cfg.loss, cfg.train.epochs)
     meta = {"config": config_to_dict(cfg), "vocab": vocab.to_list()}
 
