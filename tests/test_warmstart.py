@@ -81,7 +81,10 @@ def test_a_run_from_a_start_records_it_and_resumes_only_from_the_same_file(tmp_p
 def test_a_start_of_another_model_is_refused_by_name(tmp_path):
     start = read_start(str(write_start(tmp_path / "w.safetensors", ["model.hidden_dim=8"])), 0)
     model = build_model(tiny_config("full").model, len(START_WORDS) + 2)
-    with pytest.raises(TrainingError, match=r"\(attention\.convs\.0\.weight is \(12, 8, 3\) there, \(12, 16, 3\) here\)"):
+    with pytest.raises(
+        TrainingError,
+        match=r"\(attention\.convs\.0\.weight is \(12, 8, 3\) there, \(12, 16, 3\) here\)",
+    ):
         load_start(model, start)
     other = build_model(tiny_config("best").model, len(START_WORDS) + 2)
     with pytest.raises(TrainingError, match="not this config's model"):
