@@ -1,4 +1,4 @@
-"""A run that starts from another run's weights (`train.init_from`; ours, issue 27).
+"""A run that starts from another run's weights (`train.init_from`; ours).
 
 The paper trains every model from a fresh initialisation ("Training Details"). A blank run may
 instead start from a model trained on the labeled half of the Bisk data: the labeled sentences
