@@ -25,7 +25,7 @@ ORDER = [
     ["features"],
     ["model"],  # the package and every module in it
     ["losses", "metrics", "optim"],
-    ["checkpoint"],
+    ["checkpoint", "warmstart"],  # warmstart: a run that starts from another run's weights
     ["selection", "resume"],  # epoch selection and weight averaging; a run folder's resume point
     ["train"],
     ["predict", "evaluate", "floors", "experiments.floors"],
