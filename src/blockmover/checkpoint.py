@@ -21,6 +21,7 @@ import json
 import os
 import pickle
 from collections.abc import Iterator
+from importlib import resources
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -33,6 +34,21 @@ from blockmover.files import plain_cause, remove_temporaries, write_file
 
 BEST, LAST, STATE, METRICS = "best.safetensors", "last.safetensors", "state.pt", "metrics.jsonl"
 LOCK = ".lock"
+
+
+def shipped_weights() -> Path:
+    """The folder of the weights that ship inside the package: `weights/NAME/seed-S/`."""
+    return Path(str(resources.files("blockmover") / "weights"))
+
+
+def shipped_members(name: str) -> list[Path]:
+    """The run folders of the shipped weights `name`, one per member holding a `BEST`, in seed
+    order (`seed-S` with S a number; any other folder is not a member)."""
+    found = [d for d in (shipped_weights() / name).glob("seed-*") if (d / BEST).is_file()]
+    seeded = [d for d in found if d.name.removeprefix("seed-").isdigit()]
+    return sorted(seeded, key=lambda d: int(d.name.removeprefix("seed-")))
+
+
 # The score caches `experiments.tables` writes into a run folder without taking its lock: a
 # lock holder must not take their temporaries, which may be a live write's.
 EVAL_CACHE = "eval-"

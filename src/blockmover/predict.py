@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any, cast
 
@@ -28,7 +27,15 @@ import torch
 from torch import nn
 from torch.overrides import TorchFunctionMode
 
-from blockmover.checkpoint import BEST, LAST, damaged_weights, load_weights, read_header
+from blockmover.checkpoint import (
+    BEST,
+    LAST,
+    damaged_weights,
+    load_weights,
+    read_header,
+    shipped_members,
+    shipped_weights,
+)
 from blockmover.config import Config, ConfigError, MirrorAverage, TargetReadout, config_from_dict
 from blockmover.constants import BLOCK_LENGTH, TABLE_Y
 from blockmover.data import CHUNK, Batch, Vocab, length_sorted_chunks, mirror_table
@@ -88,18 +95,11 @@ def shipped_runs(dataset: str = "blank") -> list[Path]:
     (`SHIPPED_WEIGHTS`), one per member (`weights/NAME/seed-S/`, in seed order): what
     `blockmover.load()`, `predict`, `evaluate` and `serve` use without a run folder. Several
     members are an ensemble, read as every ensemble is (`predict`)."""
-    weights = Path(str(resources.files("blockmover") / "weights"))
-
-    def members(name: str) -> list[Path]:
-        found = [d for d in (weights / name).glob("seed-*") if (d / BEST).is_file()]
-        seeded = [d for d in found if d.name.removeprefix("seed-").isdigit()]  # not seed-x
-        return sorted(seeded, key=lambda d: int(d.name.removeprefix("seed-")))
-
-    runs = members(SHIPPED_WEIGHTS.get(dataset, "best"))
+    runs = shipped_members(SHIPPED_WEIGHTS.get(dataset, "best"))
     if dataset != "blank" and not runs:
-        runs = members(SHIPPED_WEIGHTS["blank"])
+        runs = shipped_members(SHIPPED_WEIGHTS["blank"])
     if not runs:
-        folder = weights / SHIPPED_WEIGHTS["blank"] / "seed-0"
+        folder = shipped_weights() / SHIPPED_WEIGHTS["blank"] / "seed-0"
         raise RunError(
             f"this install has no shipped weights ({folder / BEST} is missing): give a run folder "
             "trained with `blockmover train --config best --out RUN`"

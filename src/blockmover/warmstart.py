@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from blockmover.checkpoint import BEST, load_weights
+from blockmover.checkpoint import BEST, load_weights, shipped_members, shipped_weights
 from blockmover.config import LabelSpelling
 from blockmover.data import Vocab
 from blockmover.errors import TrainingError
@@ -65,7 +64,7 @@ def start_path(value: str, seed: int) -> Path:
     what to give."""
     if value.startswith(SHIPPED_PREFIX):
         name = value.removeprefix(SHIPPED_PREFIX)
-        weights = Path(str(resources.files("blockmover") / "weights"))
+        weights = shipped_weights()
         shipped = (
             sorted(d.name for d in weights.iterdir() if d.is_dir()) if weights.is_dir() else []
         )
@@ -74,18 +73,14 @@ def start_path(value: str, seed: int) -> Path:
                 f"train.init_from={value}: this install ships no weights named '{name}' "
                 f"(it ships: {', '.join(shipped) or 'none'})"
             )
-        path = weights / name / f"seed-{seed}" / BEST
-        if not path.is_file():
-            seeds = sorted(
-                d.name.removeprefix("seed-")
-                for d in (weights / name).glob("seed-*")
-                if (d / BEST).is_file()
-            )
+        members, folder = shipped_members(name), weights / name / f"seed-{seed}"
+        if folder not in members:
+            seeds = [d.name.removeprefix("seed-") for d in members]
             raise TrainingError(
                 f"train.init_from={value}: it ships seeds {', '.join(seeds) or 'none'}, not seed "
                 f"{seed}; train with one of those seeds or give a run folder"
             )
-        return path
+        return folder / BEST
     path = Path(value.replace("{seed}", str(seed)))
     if path.is_dir():
         path = path / BEST
@@ -147,15 +142,18 @@ def load_start(model: ModelFamily, start: StartWeights) -> None:
     with torch.no_grad():
         for name, tensor in start.state.items():
             target = own[name]
-            rows = tensor.shape[0] if tensor.dim() else 0
-            grows = name.endswith(EMBEDDING) and tensor.shape[1:] == target.shape[1:]
-            if tensor.shape != target.shape and not (grows and rows <= target.shape[0]):
+            grows = (
+                name.endswith(EMBEDDING)
+                and tensor.shape[1:] == target.shape[1:]
+                and len(tensor) <= len(target)
+            )
+            if tensor.shape == target.shape:
+                target.copy_(tensor)
+            elif grows:  # the start's words are the run's first words
+                target[: len(tensor)].copy_(tensor)
+            else:
                 raise TrainingError(
                     f"train.init_from={start.record['value']}: not this config's model ({name} "
                     f"is {tuple(tensor.shape)} there, {tuple(target.shape)} here); start from "
                     "a run with the same model settings"
                 )
-            if tensor.dim():
-                target[:rows].copy_(tensor)
-            else:
-                target.copy_(tensor)
