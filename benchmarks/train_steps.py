@@ -43,8 +43,8 @@ def timed_steps(config: str, steps: int, overrides: list[str]) -> list[float]:
         seconds.append(time.perf_counter() - began)
         return losses
 
-    training.length_bucketed_batches = first_batches  # type: ignore[assignment]
-    training._train_epoch = timed_epoch  # type: ignore[assignment]
+    training.length_bucketed_batches = first_batches
+    training._train_epoch = timed_epoch
     try:
         with tempfile.TemporaryDirectory() as out:
             training.train(cfg, out, progress=False)
